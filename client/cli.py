@@ -1,0 +1,82 @@
+"""The ``racbot`` command.
+
+``racbot scenario NAME [--seed N] [--plot FILE.png] [--json]`` runs one of
+the paper's experiments in lockstep simulation; ``racbot scenario --list``
+lists them.  Progress goes to stderr, ``--json`` prints one JSON object of
+metrics on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from typing import Sequence
+
+
+def _jsonable(value: object) -> object:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, list):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def _scenario(args: argparse.Namespace) -> int:
+    from racbot.sim.scenarios import SCENARIOS
+
+    if args.list or args.name is None:
+        for name, fn in SCENARIOS.items():
+            doc = (fn.__doc__ or "").strip().splitlines()[0]
+            print(f"{name:18s} {doc}")
+        return 0 if args.list else 2
+    if args.name not in SCENARIOS:
+        print(f"racbot: unknown scenario {args.name!r}; known: {', '.join(SCENARIOS)}", file=sys.stderr)
+        return 2
+
+    def progress(message: str) -> None:
+        print(f"[{args.name}] {message}", file=sys.stderr, flush=True)
+
+    started = time.perf_counter()
+    progress(f"running (seed {args.seed}) ...")
+    result = SCENARIOS[args.name](seed=args.seed, progress=progress)
+    progress(f"done in {time.perf_counter() - started:.1f} s wall")
+    for description, ok in result.checks:
+        progress(f"{'PASS' if ok else 'FAIL'}  {description}")
+    if args.plot:
+        from racbot.sim.plots import plot_result
+
+        path = plot_result(result, args.plot)
+        progress(f"figure written to {path}")
+    metrics = {k: _jsonable(v) for k, v in result.metrics.items()}
+    if args.json:
+        print(json.dumps({"scenario": result.name, "seed": args.seed, **metrics,
+                          "checks_passed": result.passed}))
+    else:
+        for key, value in metrics.items():
+            print(f"{key:40s} {value}")
+    return 0 if result.passed else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="racbot", description="RACBOT-RT: control for differential-drive soccer robots")
+    sub = parser.add_subparsers(dest="command", required=True)
+    sc = sub.add_parser("scenario", help="run one of the paper's experiments in lockstep simulation")
+    sc.add_argument("name", nargs="?", help="scenario name (see --list)")
+    sc.add_argument("--list", action="store_true", help="list the scenarios")
+    sc.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    sc.add_argument("--plot", metavar="FILE.png", help="write a figure like the paper's")
+    sc.add_argument("--json", action="store_true", help="print one JSON object of metrics on stdout")
+    sc.set_defaults(func=_scenario)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

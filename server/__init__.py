@@ -1,0 +1,23 @@
+"""RACBOT-RT robot-side controller: the paper's Fig. 1, sans-I/O.
+
+One control tick (``Controller.tick(now_s, encoder_counts, vision, commands)``)::
+
+     commands ──► planner ──► reference (x_r, y_r, h_r, v_r, ω_r)
+                                 │
+   vision ──► estimator ──► pose q ──► pose error q_e (eq. 9)
+   (EKF,        ▲                        │
+    latency     │                        ▼
+    compensated)│               kinematic controller (Kanayama, eqs. 10-11)
+                │               + terminal posture regulator near the goal
+                │                        │ (v_d, ω_d)
+   encoders ────┴── wheel speeds ──► adaptive velocity control (MRAC, eqs. 12-13)
+                                         │ (F, M)
+                                         ▼
+                                 torque allocation (eqs. 1-2) ──► (τ_left, τ_right)
+
+Modules, one per block: ``planner``, ``geometry`` (pose error, wrap),
+``kinematic``, ``adaptive``, ``allocation``, ``estimator``; ``controller``
+wires them and owns the command state machine; ``config`` holds the
+parameters.  Nothing in this package reads a clock, touches the network or
+imports a codec or a viewer: time and data are passed in.
+"""

@@ -1,0 +1,75 @@
+"""The controller's inputs besides time and encoders: motion commands and vision poses.
+
+These are plain, validated values of the sans-I/O core.  The wire codec (a
+later layer) decodes bytes into them; nothing here knows about bytes.
+
+Units: metres, radians, seconds, m/s.  ``None`` means "not given".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+class CommandError(ValueError):
+    """A command or measurement carries a value that cannot be honoured."""
+
+
+def _finite(owner: object, **values: float | None) -> None:
+    for name, value in values.items():
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise CommandError(f"{type(owner).__name__}: {name} must be a finite number, got {value!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class SetPosition:
+    """Go to (x, y), arriving with heading ``h`` when given, at most ``v_max_mps``."""
+
+    x: float
+    y: float
+    h: float | None = None
+    v_max_mps: float | None = None
+    seq: int | None = None
+
+    def __post_init__(self) -> None:
+        _finite(self, x=self.x, y=self.y, h=self.h, v_max=self.v_max_mps)
+        if self.v_max_mps is not None and self.v_max_mps <= 0:
+            raise CommandError(f"SetPosition: v_max must be > 0, got {self.v_max_mps!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class SetVelocity:
+    """Drive along the world-frame direction ``angle`` at speed ``v`` (v < 0: backwards)."""
+
+    v: float
+    angle: float
+    seq: int | None = None
+
+    def __post_init__(self) -> None:
+        _finite(self, v=self.v, angle=self.angle)
+
+
+@dataclass(frozen=True, slots=True)
+class Halt:
+    """Brake at the maximum deceleration, then hold the pose."""
+
+    seq: int | None = None
+
+
+Command = SetPosition | SetVelocity | Halt
+
+
+@dataclass(frozen=True, slots=True)
+class VisionPose:
+    """One vision detection of this robot: its pose at ``t_capture_s``."""
+
+    t_capture_s: float
+    x: float
+    y: float
+    h: float
+
+    def __post_init__(self) -> None:
+        _finite(self, t_capture_s=self.t_capture_s, x=self.x, y=self.y, h=self.h)

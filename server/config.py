@@ -1,0 +1,317 @@
+"""Frozen, validated configuration: the robot's body, limits, gains and noises.
+
+Every value carries its unit in its name.  A config can only be built valid:
+``__post_init__`` rejects non-finite and out-of-range values with a message
+naming the field.  ``load_config(path)`` reads a TOML file with one table per
+dataclass (``[robot]``, ``[limits]``, ``[kinematic]``, ``[adaptive]``,
+``[estimator]``, ``[field]``, ``[tolerance]``); a table or key left out keeps
+the default.  ``default_config()`` loads ``robots/default.toml`` shipped with
+the package.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+
+DEFAULT_CONFIG_PATH = Path(__file__).parent / "robots" / "default.toml"
+DEFAULT_CONTROL_RATE_HZ = 500.0
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, of the wrong type or out of range."""
+
+
+def _check(cfg: object, positive: tuple[str, ...] = (), non_negative: tuple[str, ...] = ()) -> None:
+    for f in fields(cfg):  # type: ignore[arg-type]
+        value = getattr(cfg, f.name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        if not math.isfinite(value):
+            raise ConfigError(f"{type(cfg).__name__}.{f.name} must be finite, got {value!r}")
+    for name in positive:
+        if not getattr(cfg, name) > 0:
+            raise ConfigError(f"{type(cfg).__name__}.{name} must be > 0, got {getattr(cfg, name)!r}")
+    for name in non_negative:
+        if not getattr(cfg, name) >= 0:
+            raise ConfigError(f"{type(cfg).__name__}.{name} must be >= 0, got {getattr(cfg, name)!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class RobotParams:
+    """The physical robot (see robots/default.toml for the sources of each value)."""
+
+    mass_kg: float = 2.5
+    inertia_kgm2: float = 0.0105
+    wheel_radius_m: float = 0.025
+    wheel_base_m: float = 0.15
+    body_radius_m: float = 0.09
+    torque_max_nm: float = 0.25
+    viscous_linear_nspm: float = 0.6
+    viscous_angular_nmsprad: float = 0.004
+    coulomb_force_n: float = 0.4
+    coulomb_moment_nm: float = 0.01
+    motor_time_constant_s: float = 0.004
+    encoder_counts_per_rev: int = 14746
+
+    def __post_init__(self) -> None:
+        _check(
+            self,
+            positive=(
+                "mass_kg", "inertia_kgm2", "wheel_radius_m", "wheel_base_m",
+                "body_radius_m", "torque_max_nm", "encoder_counts_per_rev",
+            ),
+            non_negative=(
+                "viscous_linear_nspm", "viscous_angular_nmsprad", "coulomb_force_n",
+                "coulomb_moment_nm", "motor_time_constant_s",
+            ),
+        )
+        if self.wheel_base_m / 2 > self.body_radius_m:
+            raise ConfigError("RobotParams: the wheels must fit inside the body (wheel_base_m / 2 <= body_radius_m)")
+
+    @property
+    def half_base_m(self) -> float:
+        """The paper's L: half the distance between the wheels."""
+        return self.wheel_base_m / 2
+
+    @property
+    def force_max_n(self) -> float:
+        """Largest body force, both wheels at the torque limit."""
+        return 2 * self.torque_max_nm / self.wheel_radius_m
+
+    @property
+    def metres_per_count(self) -> float:
+        return 2 * math.pi * self.wheel_radius_m / self.encoder_counts_per_rev
+
+
+@dataclass(frozen=True, slots=True)
+class Limits:
+    """Motion limits the planner respects."""
+
+    v_max_mps: float = 2.0
+    a_max_mps2: float = 3.0
+    d_max_mps2: float = 4.0
+    w_max_radps: float = 6.0
+    alpha_max_radps2: float = 30.0
+    a_lat_max_mps2: float = 3.0
+
+    def __post_init__(self) -> None:
+        _check(self, positive=tuple(f.name for f in fields(self)))
+
+
+@dataclass(frozen=True, slots=True)
+class KinematicGains:
+    """Kanayama tracking gains (errata eqs. 10-11) and the terminal regulator.
+
+    Lateral loop about a reference at speed v_r: ω_n = |v_r| √k_y, damping
+    ζ = k_h / (2 √k_y) (0.7 here); ``k_h0_radps`` keeps heading correction at
+    v_r = 0.  ω_n is capped at ``lateral_bandwidth_max_radps``.
+    """
+
+    k_x_ps: float = 6.0
+    k_y_pm2: float = 400.0
+    k_h_pm: float = 28.0
+    k_h0_radps: float = 3.0
+    # Above |v_r| = lateral_bandwidth_max / √k_y the lateral gains are scheduled
+    # down so ω_n stays at this value (the velocity loop must stay faster).
+    lateral_bandwidth_max_radps: float = 12.0
+    # Terminal posture regulator (polar coordinates, Aicardi et al. 1995).
+    terminal_radius_m: float = 0.05
+    k_rho_ps: float = 2.0
+    k_alpha_ps: float = 3.0
+    k_theta: float = 1.5
+    # Gentle near the goal: a turn towards a goal 2 mm away must not overshoot.
+    terminal_v_max_mps: float = 0.15
+    terminal_w_max_radps: float = 2.0
+    blend_time_s: float = 0.15
+    # Deadband: inside it the regulator holds still instead of chasing noise,
+    # correcting heading and longitudinal error only (gain k_hold_h_radps).
+    k_hold_h_radps: float = 8.0
+    hold_position_m: float = 0.0015
+    hold_heading_rad: float = 0.004
+    resume_position_m: float = 0.003
+    resume_heading_rad: float = 0.009
+
+    def __post_init__(self) -> None:
+        _check(self, positive=tuple(f.name for f in fields(self)))
+        if self.resume_position_m <= self.hold_position_m or self.resume_heading_rad <= self.hold_heading_rad:
+            raise ConfigError("KinematicGains: resume thresholds must exceed hold thresholds (hysteresis)")
+
+
+@dataclass(frozen=True, slots=True)
+class AdaptiveGains:
+    """Model-reference adaptive velocity control (errata eqs. 12-13).
+
+    Per channel: the reference model rate ``lambda``, the learning rates
+    ``eps_*`` of the inertia, friction and bias parameters, and projection
+    bounds as fractions of the nominal inertia and friction.
+    """
+
+    lambda_v_ps: float = 25.0
+    lambda_w_ps: float = 30.0
+    eps_inertia_v: float = 0.4
+    eps_friction_v: float = 2.0
+    eps_bias_v: float = 300.0
+    eps_inertia_w: float = 0.0004
+    eps_friction_w: float = 0.002
+    eps_bias_w: float = 2.0
+    bound_low: float = 0.3
+    bound_high: float = 3.0
+    bias_max_fraction: float = 0.6
+    enabled: bool = True
+
+    def __post_init__(self) -> None:
+        _check(self, positive=("lambda_v_ps", "lambda_w_ps", "bound_low", "bound_high", "bias_max_fraction"),
+               non_negative=("eps_inertia_v", "eps_friction_v", "eps_bias_v",
+                             "eps_inertia_w", "eps_friction_w", "eps_bias_w"))
+        if not self.bound_low < 1.0 < self.bound_high:
+            raise ConfigError("AdaptiveGains: need bound_low < 1 < bound_high")
+
+
+@dataclass(frozen=True, slots=True)
+class EstimatorParams:
+    """Extended Kalman filter noises, gating and latency handling (section 5.4).
+
+    Odometry noise grows with distance: σ_Δd = k_d·|Δd| + floor, σ_Δh =
+    k_h·|Δh| + k_dh·|Δd|, plus a random walk of ``odo_wheel_var_m2pm`` (m² per
+    metre rolled) on each wheel.  Vision noise is per frame.  ``gate_chi2`` is the
+    Mahalanobis threshold on a 3-dof innovation (16.27 ≈ 99.9 %).
+    """
+
+    odo_k_d: float = 0.02
+    odo_k_h: float = 0.03
+    odo_k_dh_radpm: float = 0.02
+    odo_wheel_var_m2pm: float = 1e-6
+    odo_floor_m: float = 1e-5
+    odo_floor_rad: float = 1e-5
+    vision_sigma_m: float = 0.002
+    vision_sigma_rad: float = 0.01
+    initial_sigma_m: float = 0.5
+    initial_sigma_rad: float = 1.0
+    gate_chi2: float = 16.27
+    reset_after_rejections: int = 30
+    history_s: float = 0.5
+    latency_compensation: bool = True
+
+    def __post_init__(self) -> None:
+        _check(self, positive=("vision_sigma_m", "vision_sigma_rad", "initial_sigma_m", "initial_sigma_rad",
+                               "gate_chi2", "reset_after_rejections", "history_s", "odo_floor_m", "odo_floor_rad"),
+               non_negative=("odo_k_d", "odo_k_h", "odo_k_dh_radpm", "odo_wheel_var_m2pm"))
+
+
+@dataclass(frozen=True, slots=True)
+class FieldParams:
+    """Playing area (SSL division B by default); targets must lie inside it."""
+
+    length_m: float = 9.0
+    width_m: float = 6.0
+    boundary_m: float = 0.3
+
+    def __post_init__(self) -> None:
+        _check(self, positive=("length_m", "width_m"), non_negative=("boundary_m",))
+
+    def contains(self, x_m: float, y_m: float) -> bool:
+        """Whether a point lies on the field, its boundary strip included."""
+        return (abs(x_m) <= self.length_m / 2 + self.boundary_m
+                and abs(y_m) <= self.width_m / 2 + self.boundary_m)
+
+
+@dataclass(frozen=True, slots=True)
+class Tolerance:
+    """When a setPosition counts as arrived."""
+
+    position_m: float = 0.003
+    heading_rad: float = 0.0087
+    speed_mps: float = 0.02
+
+    def __post_init__(self) -> None:
+        _check(self, positive=tuple(f.name for f in fields(self)))
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerConfig:
+    """Everything a robot's controller needs; one TOML file."""
+
+    robot: RobotParams = dataclasses.field(default_factory=RobotParams)
+    limits: Limits = dataclasses.field(default_factory=Limits)
+    kinematic: KinematicGains = dataclasses.field(default_factory=KinematicGains)
+    adaptive: AdaptiveGains = dataclasses.field(default_factory=AdaptiveGains)
+    estimator: EstimatorParams = dataclasses.field(default_factory=EstimatorParams)
+    field: FieldParams = dataclasses.field(default_factory=FieldParams)
+    tolerance: Tolerance = dataclasses.field(default_factory=Tolerance)
+    control_rate_hz: float = DEFAULT_CONTROL_RATE_HZ
+
+    def __post_init__(self) -> None:
+        _check(self, positive=("control_rate_hz",))
+
+    def replace(self, **sections: Any) -> "ControllerConfig":
+        """A copy with some sections replaced (each a dataclass or a mapping of changes)."""
+        changes = {}
+        for name, value in sections.items():
+            current = getattr(self, name)
+            if isinstance(value, Mapping):
+                value = _build(type(current), value, base=current)
+            changes[name] = value
+        return dataclasses.replace(self, **changes)
+
+
+_SECTIONS = {f.name: f for f in fields(ControllerConfig) if f.name != "control_rate_hz"}
+
+
+def _build(cls: type, table: Mapping[str, Any], base: Any | None = None) -> Any:
+    known = {f.name: f for f in fields(cls)}
+    unknown = set(table) - set(known)
+    if unknown:
+        raise ConfigError(f"[{cls.__name__}] unknown keys: {', '.join(sorted(unknown))}")
+    values = {name: getattr(base, name) for name in known} if base is not None else {}
+    for name, value in table.items():
+        default = getattr(base, name) if base is not None else known[name].default
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise ConfigError(f"[{cls.__name__}] {name} must be true or false, got {value!r}")
+        elif isinstance(default, int):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigError(f"[{cls.__name__}] {name} must be an integer, got {value!r}")
+        elif isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"[{cls.__name__}] {name} must be a number, got {value!r}")
+        else:
+            value = float(value)
+        values[name] = value
+    return cls(**values)
+
+
+def config_from_mapping(data: Mapping[str, Any]) -> ControllerConfig:
+    """Build a config from a parsed TOML document."""
+    unknown = set(data) - set(_SECTIONS) - {"control_rate_hz", "name", "description"}
+    if unknown:
+        raise ConfigError(f"unknown config tables: {', '.join(sorted(unknown))}")
+    sections = {}
+    for name, f in _SECTIONS.items():
+        table = data.get(name, {})
+        if not isinstance(table, Mapping):
+            raise ConfigError(f"[{name}] must be a table")
+        sections[name] = _build(f.default_factory().__class__, table)  # type: ignore[misc]
+    rate = data.get("control_rate_hz", DEFAULT_CONTROL_RATE_HZ)
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)):
+        raise ConfigError(f"control_rate_hz must be a number, got {rate!r}")
+    return ControllerConfig(**sections, control_rate_hz=float(rate))
+
+
+def load_config(path: str | Path) -> ControllerConfig:
+    """Load a robot config from a TOML file."""
+    with open(path, "rb") as fh:
+        try:
+            data = tomllib.load(fh)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{path}: {exc}") from exc
+    return config_from_mapping(data)
+
+
+def default_config() -> ControllerConfig:
+    """The robot shipped with RACBOT-RT (robots/default.toml)."""
+    return load_config(DEFAULT_CONFIG_PATH)

@@ -1,0 +1,368 @@
+"""Pose estimator: a latency-compensated extended Kalman filter (paper section 5.4).
+
+State    ``[x, y, h]`` indexed by ``StateIndex``: field-frame position (m) and
+         heading (rad, wrapped to (-π, π]); covariance ``P`` (m², m·rad, rad²).
+Inputs   ``predict(now_s, d_left_m, d_right_m)``: wheel travel (m) since the
+         previous predict, once per control tick.
+         ``add_vision(now_s, VisionPose)``: a pose captured at ``t_capture_s``
+         (s, the caller's clock), arriving some tens of ms late.
+Outputs  ``pose`` (at the last tick), ``covariance`` (3x3 copy), ``stats``,
+         and a ``VisionOutcome`` per frame.
+Params   ``EstimatorParams``: odometry noise ``odo_k_d``, ``odo_k_h``,
+         ``odo_k_dh_radpm`` (rad/m), ``odo_wheel_var_m2pm`` (m²/m),
+         ``odo_floor_m``, ``odo_floor_rad``; vision
+         noise ``vision_sigma_m``, ``vision_sigma_rad``; ``initial_sigma_*`` for
+         a pose given by the caller; ``gate_chi2``, ``reset_after_rejections``,
+         ``history_s`` (s), ``latency_compensation``.  ``RobotParams.wheel_base_m`` (b).
+
+Prediction (errata eqs. 14-21)::
+
+    Δd = (d_l + d_r)/2,  Δh = (d_r − d_l)/b,  θ = h + Δh/2
+    x += Δd cos θ,  y += Δd sin θ,  h = wrap(h + Δh)
+    P = F P Fᵀ + G M Gᵀ,  F = ∂a/∂x,  G = ∂a/∂(Δd, Δh),  M = diag(σ_Δd², σ_Δh²)
+    σ_Δd = k_d |Δd| + floor_m,  σ_Δh = k_h |Δh| + k_dh |Δd| + floor_rad
+    plus a per-wheel random walk of variance ``odo_wheel_var_m2pm`` a metre
+    rolled: Var Δd += (v_l + v_r)/4, Var Δh += (v_l + v_r)/b²
+
+Update (eqs. 22-23): filterpy's ``ExtendedKalmanFilter.update`` with
+``z = (x, y, h)``, ``H = I``, the heading residual wrapped and
+``R = diag(σ_m², σ_m², σ_rad²)`` (Joseph form).  A new frame is gated on its
+innovation: ``d² = νᵀ (P + R)⁻¹ ν > gate_chi2`` rejects it and leaves the state
+untouched; after ``reset_after_rejections`` consecutive rejections the next
+rejected frame re-seeds the filter (``RESET``).
+
+Latency: every tick is kept for ``history_s`` with its wheel travel, the
+posterior at its time and the accepted frames captured before the next tick.
+A frame is applied at its capture time: from the last tick at or before it the
+filter re-runs, splitting a tick's travel in proportion to time (wheel speeds
+constant within a tick), re-applying earlier frames without gating them again.
+Frames therefore commute: given the same gate decisions, any arrival order
+gives the same estimate.  Ticks are recorded before initialisation too (travel
+only, no pose), so the first frame, though late, is carried to the present.
+"""
+
+from __future__ import annotations
+
+import bisect
+import enum
+import math
+from collections import deque
+from dataclasses import dataclass
+from itertools import islice
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from racbot.server.commands import VisionPose
+from racbot.server.config import EstimatorParams, RobotParams
+from racbot.server.geometry import Pose, StateIndex, wrap_angle
+
+# A filter state as plain floats, for speed at 500 Hz:
+# (x, y, h, P_xx, P_xy, P_xh, P_yy, P_yh, P_hh).
+_State = tuple[float, float, float, float, float, float, float, float, float]
+# An accepted vision frame: (t_capture_s as applied, x, y, h).
+_Frame = tuple[float, float, float, float]
+
+
+class VisionOutcome(enum.Enum):
+    """What ``add_vision`` did with a frame."""
+
+    APPLIED = "applied"
+    OUTLIER = "outlier"          # failed the Mahalanobis gate; state untouched
+    TOO_LATE = "too_late"        # captured before the history (or the initialisation)
+    INITIALIZED = "initialized"  # first frame: the state was seeded from it
+    RESET = "reset"              # rejected once too often: the state was re-seeded from it
+
+
+@dataclass(frozen=True, slots=True)
+class EstimatorStats:
+    """Counters since construction.
+
+    ``frames_applied`` counts every frame that entered the state (APPLIED,
+    INITIALIZED and RESET); ``resets`` counts only the gate's automatic
+    re-seeding, not calls to ``reset()``; ``out_of_order`` counts frames (not
+    too late) captured before the newest applied capture, which is
+    ``last_vision_capture_s``.
+    """
+
+    frames_applied: int
+    outliers_rejected: int
+    too_late: int
+    out_of_order: int
+    resets: int
+    last_vision_capture_s: float | None
+
+
+class _Tick:
+    """Wheel travel over (t0_s, t_s], the posterior at t_s, frames captured in [t_s, next tick)."""
+
+    __slots__ = ("t0_s", "t_s", "dd_m", "dh_rad", "state", "frames")
+
+    def __init__(self, t0_s: float, t_s: float, dd_m: float, dh_rad: float, state: _State | None) -> None:
+        self.t0_s = t0_s
+        self.t_s = t_s
+        self.dd_m = dd_m
+        self.dh_rad = dh_rad
+        self.state = state  # None before initialisation
+        self.frames: list[_Frame] = []
+
+
+def _tick_time(tick: _Tick) -> float:
+    return tick.t_s
+
+
+def _frame_time(frame: _Frame) -> float:
+    return frame[0]
+
+
+def _odometry_step(s: _State, dd: float, dh: float, noise: tuple[float, ...]) -> _State:
+    """One prediction a(x, u) with u = (Δd, Δh) and P = F P Fᵀ + G M Gᵀ, in plain floats."""
+    x, y, h, pxx, pxy, pxh, pyy, pyh, phh = s
+    k_d, floor_m, k_h, k_dh, floor_rad, wheel_var, b = noise
+    theta = h + 0.5 * dh  # midpoint heading of the tick
+    c = math.cos(theta)
+    sn = math.sin(theta)
+    fx = -dd * sn  # F = I except F[X, H] = ∂x'/∂h and F[Y, H] = ∂y'/∂h
+    fy = dd * c
+    sigma_d = k_d * abs(dd) + floor_m
+    sigma_h = k_h * abs(dh) + k_dh * abs(dd) + floor_rad
+    # Each wheel's travel is also a random walk of variance wheel_var per metre;
+    # |d_l| + |d_r| = max(2|Δd|, b|Δh|).  Var Δd = (v_l + v_r)/4, Var Δh = (v_l + v_r)/b².
+    rolled = wheel_var * max(2.0 * abs(dd), b * abs(dh))
+    md = sigma_d * sigma_d + 0.25 * rolled
+    mh = sigma_h * sigma_h + rolled / (b * b)
+    gx = -0.5 * dd * sn  # G = [[c, gx], [sn, gy], [0, 1]]
+    gy = 0.5 * dd * c
+    nxh = pxh + fx * phh
+    nyh = pyh + fy * phh
+    h_new = h + dh
+    if not -math.pi < h_new <= math.pi:
+        h_new = wrap_angle(h_new)
+    return (
+        x + fy,
+        y - fx,
+        h_new,
+        pxx + fx * (pxh + nxh) + c * c * md + gx * gx * mh,
+        pxy + fx * pyh + fy * nxh + c * sn * md + gx * gy * mh,
+        nxh + gx * mh,
+        pyy + fy * (pyh + nyh) + sn * sn * md + gy * gy * mh,
+        nyh + gy * mh,
+        phh + mh,
+    )
+
+
+def _residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
+    """Innovation z − h(x) with its heading wrapped to (-π, π]."""
+    nu = z - hx
+    nu[StateIndex.H, 0] = wrap_angle(float(nu[StateIndex.H, 0]))
+    return nu
+
+
+_H_VISION = np.eye(3)  # vision observes the whole pose: h(x) = x, H = I
+
+
+def _vision_jacobian(x: np.ndarray) -> np.ndarray:
+    return _H_VISION
+
+
+def _vision_hx(x: np.ndarray) -> np.ndarray:
+    return x
+
+
+class PoseEstimator:
+    """EKF on [x, y, h] with odometry prediction and latency-compensated vision updates."""
+
+    def __init__(self, params: EstimatorParams, robot: RobotParams, initial: Pose | None = None,
+                 now_s: float = 0.0) -> None:
+        self._p = params
+        self._b = robot.wheel_base_m
+        self._noise = (params.odo_k_d, params.odo_floor_m, params.odo_k_h,
+                       params.odo_k_dh_radpm, params.odo_floor_rad,
+                       params.odo_wheel_var_m2pm, robot.wheel_base_m)
+        self._R = np.diag([params.vision_sigma_m ** 2, params.vision_sigma_m ** 2, params.vision_sigma_rad ** 2])
+        self._ekf = ExtendedKalmanFilter(dim_x=3, dim_z=3)
+        self._history: deque[_Tick] = deque()
+        self._last_tick_s = now_s
+        self._initialized = False
+        self._live: _State | None = None
+        self._consecutive_rejections = 0
+        self._applied = self._outliers = self._too_late = self._out_of_order = self._resets = 0
+        self._newest_capture_s: float | None = None
+        if initial is not None:
+            self.reset(initial, now_s)
+
+    # --- outputs -------------------------------------------------------------
+    @property
+    def initialized(self) -> bool:
+        """False until an initial pose, ``reset()`` or the first vision frame."""
+        return self._initialized
+
+    @property
+    def pose(self) -> Pose:
+        """The estimate at the last tick.  Raises RuntimeError before initialisation."""
+        s = self._require_state()
+        return Pose(s[0], s[1], s[2])
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """P at the last tick, a fresh 3x3 array.  Raises RuntimeError before initialisation."""
+        s = self._require_state()
+        return np.array([[s[3], s[4], s[5]], [s[4], s[6], s[7]], [s[5], s[7], s[8]]])
+
+    @property
+    def stats(self) -> EstimatorStats:
+        return EstimatorStats(self._applied, self._outliers, self._too_late, self._out_of_order,
+                              self._resets, self._newest_capture_s)
+
+    # --- inputs --------------------------------------------------------------
+    def predict(self, now_s: float, d_left_m: float, d_right_m: float) -> None:
+        """Dead-reckon the wheel travel since the previous predict (a ``now_s`` earlier than it is clamped)."""
+        if not (math.isfinite(now_s) and math.isfinite(d_left_m) and math.isfinite(d_right_m)):
+            raise ValueError(f"predict: non-finite input ({now_s!r}, {d_left_m!r}, {d_right_m!r})")
+        hist = self._history
+        t = now_s if now_s > self._last_tick_s else self._last_tick_s
+        if hist and hist[-1].t_s > t:
+            t = hist[-1].t_s
+        tick = _Tick(self._last_tick_s, t, 0.5 * (d_left_m + d_right_m), (d_right_m - d_left_m) / self._b, None)
+        self._last_tick_s = t
+        if self._initialized:
+            prev = hist[-1]
+            tick.state = self._live = self._advance(prev.state, prev.t_s, prev.frames, tick)  # type: ignore[arg-type]
+        hist.append(tick)
+        horizon = t - self._p.history_s
+        while len(hist) > 1 and hist[1].t_s <= horizon:
+            hist.popleft()
+
+    def add_vision(self, now_s: float, meas: VisionPose) -> VisionOutcome:
+        """Fuse one vision frame at its capture time (or at ``now_s`` without latency compensation)."""
+        if self._p.latency_compensation:
+            t_c = min(meas.t_capture_s, now_s)  # a frame from the future (clock skew) counts as now
+        else:
+            t_c = now_s
+        frame: _Frame = (t_c, meas.x, meas.y, wrap_angle(meas.h))
+        hist = self._history
+        if t_c < self._earliest_s():
+            self._too_late += 1
+            return VisionOutcome.TOO_LATE
+        if not self._initialized:
+            self._seed(t_c, self._frame_state(frame))
+            self._accept(t_c)
+            return VisionOutcome.INITIALIZED
+        if self._newest_capture_s is not None and t_c < self._newest_capture_s:
+            self._out_of_order += 1
+        j = bisect.bisect_right(hist, t_c, key=_tick_time) - 1
+        entry = hist[j]
+        nxt = hist[j + 1] if j + 1 < len(hist) else None
+        s = self._advance(entry.state, entry.t_s, entry.frames, nxt, new=frame)  # type: ignore[arg-type]
+        if s is None:
+            self._consecutive_rejections += 1
+            if self._consecutive_rejections <= self._p.reset_after_rejections:
+                self._outliers += 1
+                return VisionOutcome.OUTLIER
+            self._seed(t_c, self._frame_state(frame))
+            self._resets += 1
+            self._accept(t_c)
+            return VisionOutcome.RESET
+        bisect.insort_right(entry.frames, frame, key=_frame_time)
+        for k in range(j + 1, len(hist)):  # re-predict every later tick from the corrected state
+            tick = hist[k]
+            tick.state = s
+            nxt = hist[k + 1] if k + 1 < len(hist) else None
+            s = self._advance(s, tick.t_s, tick.frames, nxt)  # type: ignore[assignment]
+        self._live = s
+        self._accept(t_c)
+        return VisionOutcome.APPLIED
+
+    def reset(self, pose: Pose, now_s: float) -> None:
+        """Re-seed at ``pose`` (held at ``now_s``) with the ``initial_sigma_*`` covariance."""
+        vm = self._p.initial_sigma_m ** 2
+        self._seed(now_s, (pose.x, pose.y, wrap_angle(pose.h), vm, 0.0, 0.0, vm, 0.0,
+                           self._p.initial_sigma_rad ** 2))
+
+    # --- internals -----------------------------------------------------------
+    def _require_state(self) -> _State:
+        if self._live is None:
+            raise RuntimeError("PoseEstimator: not initialised (no initial pose and no vision frame yet)")
+        return self._live
+
+    def _earliest_s(self) -> float:
+        """The oldest capture time the history can still replay from."""
+        hist = self._history
+        if self._initialized:
+            return hist[0].t_s
+        return hist[0].t0_s if hist else self._last_tick_s
+
+    def _frame_state(self, frame: _Frame) -> _State:
+        r = self._R
+        return (frame[1], frame[2], frame[3], r[0, 0], 0.0, 0.0, r[1, 1], 0.0, r[2, 2])
+
+    def _accept(self, t_c: float) -> None:
+        self._applied += 1
+        self._consecutive_rejections = 0
+        if self._newest_capture_s is None or t_c > self._newest_capture_s:
+            self._newest_capture_s = t_c
+
+    def _seed(self, t_s: float, state: _State) -> None:
+        """Start the filter at ``state`` at time ``t_s``; carry it through the recorded later ticks."""
+        hist = self._history
+        later = list(islice(hist, bisect.bisect_right(hist, t_s, key=_tick_time), None))
+        base = _Tick(t_s, t_s, 0.0, 0.0, state)
+        hist.clear()
+        hist.append(base)
+        prev, s = base, state
+        for tick in later:  # frames accepted under the old hypothesis are dropped
+            s = self._advance(s, prev.t_s, prev.frames, tick)  # type: ignore[assignment]
+            tick.state, tick.frames = s, []
+            hist.append(tick)
+            prev = tick
+        self._live = s
+        self._initialized = True
+        self._consecutive_rejections = 0
+
+    def _advance(self, s: _State, t_a: float, frames: list[_Frame], tick: _Tick | None,
+                 new: _Frame | None = None) -> _State | None:
+        """Carry ``s`` from ``t_a`` to ``tick.t_s``, fusing ``frames`` (and ``new``) at their capture times.
+
+        The tick's travel covers (t0_s, t_s] at a constant rate; each frame gets
+        the share of it up to its capture time.  With ``tick`` None (``t_a`` is
+        the newest tick) the frames are fused at ``t_a``.  Returns None when
+        ``new`` fails the gate.
+        """
+        if new is not None:
+            frames = frames.copy()
+            bisect.insort_right(frames, new, key=_frame_time)
+        if tick is None:
+            for f in frames:
+                s = self._fuse(s, f, gate=f is new)  # type: ignore[assignment]
+                if s is None:
+                    return None
+            return s
+        span = tick.t_s - tick.t0_s
+        dd, dh = tick.dd_m, tick.dh_rad
+        cursor = t_a
+        for f in frames:
+            if span > 0.0 and f[0] > cursor:
+                share = (f[0] - cursor) / span
+                s = _odometry_step(s, dd * share, dh * share, self._noise)
+                cursor = f[0]
+            s = self._fuse(s, f, gate=f is new)  # type: ignore[assignment]
+            if s is None:
+                return None
+        share = (tick.t_s - cursor) / span if span > 0.0 else 1.0
+        return _odometry_step(s, dd * share, dh * share, self._noise)
+
+    def _fuse(self, s: _State, frame: _Frame, gate: bool) -> _State | None:
+        """The filterpy vision update; with ``gate``, None if d² = νᵀ S⁻¹ ν exceeds gate_chi2."""
+        ekf = self._ekf
+        ekf.x = np.array([[s[0]], [s[1]], [s[2]]])
+        ekf.P = np.array([[s[3], s[4], s[5]], [s[4], s[6], s[7]], [s[5], s[7], s[8]]])
+        z = np.array([[frame[1]], [frame[2]], [frame[3]]])
+        ekf.update(z, _vision_jacobian, _vision_hx, R=self._R, residual=_residual)
+        if gate:
+            # ekf.y and ekf.SI are the innovation and S⁻¹ = (H P Hᵀ + R)⁻¹ of the prior.
+            d2 = float((ekf.y.T @ ekf.SI @ ekf.y).item())
+            if d2 > self._p.gate_chi2:
+                return None
+        x, p = ekf.x, ekf.P
+        return (float(x[0, 0]), float(x[1, 0]), wrap_angle(float(x[2, 0])),
+                float(p[0, 0]), float(p[0, 1]), float(p[0, 2]), float(p[1, 1]), float(p[1, 2]), float(p[2, 2]))

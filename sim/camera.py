@@ -1,0 +1,229 @@
+"""The simulated overhead vision system (like SSL-Vision), for one or many robots.
+
+State: the index of the next capture instant, the frames in flight (a heap
+ordered by arrival time), the occlusion windows per robot, a seeded
+``numpy.random.Generator`` and the counters of ``CameraStats``.
+
+Inputs: ``step(now_s, true_poses)`` every physics step with the ground-truth
+pose of every robot, keyed by any hashable (e.g. ``("blue", 0)``);
+``occlude(key, t_start_s, t_end_s)`` to hide one robot for a window.
+
+Outputs: ``arrived(now_s)`` pops the ``VisionFrame``s whose arrival time has
+come, in arrival order; ``VisionFrame.pose_of(key)`` gives the
+``VisionPose`` the controller consumes.
+
+Model: frames are captured at the instants ``t_k = k / rate_hz``,
+``k = 0, 1, 2, ...``, each with the pose passed at the first step whose
+``now_s >= t_k`` (1 ms late at most at 1 kHz).  A whole frame is lost with
+``drop_probability``.  Each detection gets Gaussian noise (``sigma_m`` per
+axis, ``sigma_rad`` on the heading, which is then wrapped to (-π, π]); with
+``outlier_probability`` its position instead jumps to the true position plus
+a vector of uniform direction and length in ``[outlier_min_m,
+outlier_max_m]`` (its heading keeps the ordinary noise).  A frame arrives at
+``t_capture + max(0, latency_s + jitter_s · N(0, 1))``, so jitter may reorder
+frames but never makes one arrive before its capture.
+
+Parameters: ``CameraParams``.  Units: metres, radians, seconds, hertz.
+
+Every capture instant draws the same random numbers whether or not the frame
+is dropped or a robot occluded, so changing those leaves the noise of the
+other frames unchanged.  Nothing here reads a clock: time is passed in.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections.abc import Hashable, Mapping
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from racbot.server.commands import VisionPose
+from racbot.server.config import ConfigError
+from racbot.server.geometry import Pose, wrap_angle
+
+# Slack when comparing a capture instant with ``now_s``: a runner that
+# accumulates ``now_s += 0.001`` still captures on the step it means.
+_TIME_EPS_S = 1e-9
+
+
+@dataclass(frozen=True, slots=True)
+class CameraParams:
+    """The vision system's rate, noise, delay and failure rates."""
+
+    rate_hz: float = 60.0
+    sigma_m: float = 0.002  # std of Gaussian position noise, per axis
+    sigma_rad: float = 0.01  # std of Gaussian heading noise
+    latency_s: float = 0.040  # capture -> arrival
+    jitter_s: float = 0.003  # std of Gaussian arrival jitter
+    drop_probability: float = 0.01  # a whole frame lost
+    outlier_probability: float = 0.003  # per detection: a position jump
+    outlier_min_m: float = 0.05
+    outlier_max_m: float = 0.30
+    camera: int = 0  # camera id stamped on every frame
+
+    def __post_init__(self) -> None:
+        name = type(self).__name__
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ConfigError(f"{name}.{f.name} must be a finite number, got {value!r}")
+        if not self.rate_hz > 0:
+            raise ConfigError(f"{name}.rate_hz must be > 0, got {self.rate_hz!r}")
+        for field in ("sigma_m", "sigma_rad", "latency_s", "jitter_s", "outlier_min_m"):
+            if getattr(self, field) < 0:
+                raise ConfigError(f"{name}.{field} must be >= 0, got {getattr(self, field)!r}")
+        for field in ("drop_probability", "outlier_probability"):
+            if not 0.0 <= getattr(self, field) <= 1.0:
+                raise ConfigError(f"{name}.{field} must be in [0, 1], got {getattr(self, field)!r}")
+        if self.outlier_min_m > self.outlier_max_m:
+            raise ConfigError(
+                f"{name}.outlier_min_m ({self.outlier_min_m!r}) must be <= outlier_max_m ({self.outlier_max_m!r})"
+            )
+        if not isinstance(self.camera, int) or self.camera < 0:
+            raise ConfigError(f"{name}.camera must be an integer >= 0, got {self.camera!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class Detection:
+    """One robot seen in one frame.  ``outlier`` is ground truth, for metrics only."""
+
+    key: Hashable
+    x: float
+    y: float
+    h: float  # wrapped to (-π, π]
+    outlier: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class VisionFrame:
+    """Every detection of one capture.  ``frame`` is the capture index k: drops leave gaps."""
+
+    frame: int
+    camera: int
+    t_capture_s: float
+    t_arrival_s: float
+    detections: tuple[Detection, ...]
+
+    def pose_of(self, key: Hashable) -> VisionPose | None:
+        """The detection of robot ``key`` as the controller's input, or None if unseen."""
+        for d in self.detections:
+            if d.key == key:
+                return VisionPose(self.t_capture_s, d.x, d.y, d.h)
+        return None
+
+
+@dataclass(frozen=True, slots=True)
+class CameraStats:
+    """Counters since construction.
+
+    ``frames_captured`` counts capture instants, dropped ones included;
+    ``detections``, ``outliers`` and ``occluded`` (robots hidden by an
+    occlusion window) count only in frames that were not dropped.
+    """
+
+    frames_captured: int = 0
+    frames_dropped: int = 0
+    detections: int = 0
+    outliers: int = 0
+    occluded: int = 0
+
+
+class Camera:
+    """Captures noisy frames of the ground truth and delivers them late."""
+
+    def __init__(self, params: CameraParams, seed: int = 0) -> None:
+        self.params = params
+        self._rng = np.random.default_rng(seed)
+        self._next_k: int | None = None  # None until the first step
+        self._last_now_s = -math.inf
+        self._in_flight: list[tuple[float, int, VisionFrame]] = []
+        self._occlusions: dict[Hashable, list[tuple[float, float]]] = {}
+        self._captured = self._dropped = self._detections = self._outliers = self._occluded = 0
+
+    @property
+    def stats(self) -> CameraStats:
+        return CameraStats(self._captured, self._dropped, self._detections, self._outliers, self._occluded)
+
+    def occlude(self, key: Hashable, t_start_s: float, t_end_s: float) -> None:
+        """Hide robot ``key`` from every frame captured in ``[t_start_s, t_end_s)``."""
+        if not (math.isfinite(t_start_s) and math.isfinite(t_end_s)):
+            raise ValueError(f"occlude: window must be finite, got [{t_start_s!r}, {t_end_s!r})")
+        if t_end_s < t_start_s:
+            raise ValueError(f"occlude: t_end_s ({t_end_s!r}) must be >= t_start_s ({t_start_s!r})")
+        self._occlusions.setdefault(key, []).append((t_start_s, t_end_s))
+
+    def _is_occluded(self, key: Hashable, t_s: float) -> bool:
+        return any(start <= t_s < end for start, end in self._occlusions.get(key, ()))
+
+    def step(self, now_s: float, true_poses: Mapping[Hashable, Pose]) -> None:
+        """Capture every instant ``k / rate_hz`` in (previous ``now_s``, ``now_s``].
+
+        The first call captures only an instant equal to ``now_s``.  Every
+        capture uses the poses given here; detections follow the mapping's order.
+        """
+        if not math.isfinite(now_s):
+            raise ValueError(f"step: now_s must be finite, got {now_s!r}")
+        if now_s < self._last_now_s:
+            raise ValueError(f"step: time went backwards, {now_s!r} < {self._last_now_s!r}")
+        self._last_now_s = now_s
+        rate = self.params.rate_hz
+        if self._next_k is None:
+            k = max(0, math.ceil(now_s * rate) - 1)
+            while k / rate < now_s - _TIME_EPS_S:
+                k += 1
+            self._next_k = k
+        while self._next_k / rate <= now_s + _TIME_EPS_S:
+            self._capture(self._next_k, true_poses)
+            self._next_k += 1
+
+    def _capture(self, k: int, true_poses: Mapping[Hashable, Pose]) -> None:
+        p = self.params
+        t_capture_s = k / p.rate_hz
+        n = len(true_poses)
+        # Fixed draw order per capture, whatever is dropped or occluded:
+        # [drop, jitter], then per robot normals (x, y, h) and uniforms
+        # (is-outlier, jump length, jump direction).
+        drop_u = self._rng.random()
+        jitter_n = self._rng.standard_normal()
+        normals = self._rng.standard_normal((n, 3))
+        uniforms = self._rng.random((n, 3))
+        self._captured += 1
+        if drop_u < p.drop_probability:
+            self._dropped += 1
+            return
+        detections: list[Detection] = []
+        for (key, pose), nrm, uni in zip(true_poses.items(), normals, uniforms):
+            if self._is_occluded(key, t_capture_s):
+                self._occluded += 1
+                continue
+            h = pose.h + p.sigma_rad * float(nrm[2])
+            if not -math.pi < h <= math.pi:
+                h = wrap_angle(h)
+            outlier = bool(uni[0] < p.outlier_probability)
+            if outlier:
+                length = p.outlier_min_m + (p.outlier_max_m - p.outlier_min_m) * float(uni[1])
+                angle = 2.0 * math.pi * float(uni[2])
+                x = pose.x + length * math.cos(angle)
+                y = pose.y + length * math.sin(angle)
+                self._outliers += 1
+            else:
+                x = pose.x + p.sigma_m * float(nrm[0])
+                y = pose.y + p.sigma_m * float(nrm[1])
+            detections.append(Detection(key, x, y, h, outlier))
+        self._detections += len(detections)
+        delay_s = max(0.0, p.latency_s + p.jitter_s * jitter_n)
+        frame = VisionFrame(k, p.camera, t_capture_s, t_capture_s + delay_s, tuple(detections))
+        heapq.heappush(self._in_flight, (frame.t_arrival_s, k, frame))
+
+    def arrived(self, now_s: float) -> list[VisionFrame]:
+        """Pop every frame with ``t_arrival_s <= now_s``, earliest arrival first."""
+        out: list[VisionFrame] = []
+        while self._in_flight and self._in_flight[0][0] <= now_s:
+            out.append(heapq.heappop(self._in_flight)[2])
+        return out
+
+    def in_flight(self) -> int:
+        """How many captured frames have not arrived yet."""
+        return len(self._in_flight)

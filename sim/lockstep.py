@@ -1,0 +1,152 @@
+"""Lockstep runner: one controller against one simulated robot, on simulated time.
+
+Each physics step (1 kHz by default) the camera sees the true pose; every
+``physics_rate_hz / control_rate_hz`` steps the controller ticks with the
+encoder counts, the vision frames that have *arrived* by then and the
+commands due, and its torques drive the body until the next tick.  Nothing
+waits on a wall clock: a run goes as fast as the CPU allows and is
+deterministic for a seed.
+
+The run is recorded at the control rate in a :class:`Trace` of numpy arrays
+(ground truth, estimate, reference, velocities, torques, adaptive parameters)
+plus the vision samples and the controller's events.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from racbot.server.commands import Command
+from racbot.server.config import ControllerConfig, RobotParams
+from racbot.server.controller import Controller, Event, Snapshot
+from racbot.server.geometry import Pose
+from racbot.sim.camera import Camera, CameraParams
+from racbot.sim.disturbances import Script
+from racbot.sim.robot import RobotBody
+
+ROBOT_KEY = ("blue", 0)
+
+_TRACE_COLUMNS = (
+    "t", "x", "y", "h", "v", "w",
+    "est_x", "est_y", "est_h", "ref_x", "ref_y", "ref_h", "ref_v", "ref_w",
+    "v_meas", "w_meas", "v_d", "w_d", "tau_l", "tau_r", "saturation",
+    "theta_v1", "theta_v2", "theta_v3", "theta_w1", "theta_w2", "theta_w3",
+    "sigma_xy", "terminal",
+)
+
+
+@dataclass
+class Trace:
+    """A recorded run: one row per control tick (``columns``), vision samples, events."""
+
+    columns: dict[str, np.ndarray]
+    modes: list[str]
+    vision: np.ndarray  # rows: t_capture, x, y, h, outlier(0/1)
+    events: list[Event]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+    def index_at(self, t_s: float) -> int:
+        return int(min(np.searchsorted(self.columns["t"], t_s), len(self.columns["t"]) - 1))
+
+    def events_of(self, kind: str) -> list[Event]:
+        return [e for e in self.events if e.kind == kind]
+
+
+@dataclass
+class Lockstep:
+    """A controller, a body, a camera and a disturbance script on one clock."""
+
+    config: ControllerConfig
+    initial_pose: Pose
+    camera_params: CameraParams = field(default_factory=CameraParams)
+    true_robot: RobotParams | None = None
+    script: Script = field(default_factory=Script)
+    seed: int = 0
+    physics_rate_hz: float = 1000.0
+    odometry_noise_m2pm: float = 0.0
+    known_start: bool = False
+
+    def __post_init__(self) -> None:
+        ratio = self.physics_rate_hz / self.config.control_rate_hz
+        if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError("physics_rate_hz must be a whole multiple of the control rate")
+        self._steps_per_tick = int(round(ratio))
+        self.body = RobotBody.at(self.true_robot or self.config.robot, self.initial_pose,
+                                 odometry_noise_m2pm=self.odometry_noise_m2pm, seed=self.seed + 1)
+        self.camera = Camera(self.camera_params, seed=self.seed)
+        self.controller = Controller(self.config, initial_pose=self.initial_pose if self.known_start else None)
+        self._commands: list[tuple[float, Command]] = []
+        self._step = 0
+
+    def schedule(self, t_s: float, command: Command) -> None:
+        """Deliver ``command`` at the first control tick at or after ``t_s``."""
+        self._commands.append((t_s, command))
+        self._commands.sort(key=lambda item: item[0])
+
+    @property
+    def now_s(self) -> float:
+        return self._step / self.physics_rate_hz
+
+    def run(self, duration_s: float, on_tick: Callable[[Snapshot], None] | None = None,
+            progress: Callable[[float], None] | None = None) -> Trace:
+        """Run for ``duration_s`` of simulated time and return the trace."""
+        dt = 1.0 / self.physics_rate_hz
+        n_steps = int(round(duration_s * self.physics_rate_hz))
+        rows: list[tuple[float, ...]] = []
+        modes: list[str] = []
+        vision_rows: list[tuple[float, float, float, float, float]] = []
+        events: list[Event] = []
+        torques = (0.0, 0.0)
+        body, camera, controller = self.body, self.camera, self.controller
+        next_progress = 0.0
+        for _ in range(n_steps):
+            t = self._step * dt
+            pose = body.pose
+            camera.step(t, {ROBOT_KEY: pose})
+            if self._step % self._steps_per_tick == 0:
+                vision = []
+                for frame in camera.arrived(t):
+                    for det in frame.detections:
+                        if det.key == ROBOT_KEY:
+                            vision.append(frame.pose_of(ROBOT_KEY))
+                            vision_rows.append((frame.t_capture_s, det.x, det.y, det.h, float(det.outlier)))
+                due = []
+                while self._commands and self._commands[0][0] <= t + 1e-12:
+                    due.append(self._commands.pop(0)[1])
+                result = controller.tick(t, body.encoder_counts, vision, due)
+                torques = (result.torque_left_nm, result.torque_right_nm)
+                events.extend(result.events)
+                snap = result.snapshot
+                rows.append(_row(t, body, snap))
+                modes.append(snap.mode.value)
+                if on_tick is not None:
+                    on_tick(snap)
+                if progress is not None and t >= next_progress:
+                    progress(t)
+                    next_progress = t + 1.0
+            body.step(dt, torques, self.script.effects(t, dt, pose))
+            self._step += 1
+        columns = {name: np.array(col) for name, col in zip(_TRACE_COLUMNS, zip(*rows))} if rows else \
+            {name: np.zeros(0) for name in _TRACE_COLUMNS}
+        vision = np.array(vision_rows) if vision_rows else np.zeros((0, 5))
+        return Trace(columns, modes, vision, events)
+
+
+def _row(t: float, body: RobotBody, snap: Snapshot) -> tuple[float, ...]:
+    s = body.state
+    ref = snap.reference
+    cov = snap.covariance
+    est = snap.pose if snap.localized else (np.nan, np.nan, np.nan)
+    return (
+        t, s.x, s.y, s.h, s.v, s.w,
+        *est, ref.x, ref.y, ref.h, ref.v, ref.w,
+        snap.v_mps, snap.w_radps, snap.v_desired_mps, snap.w_desired_radps,
+        snap.torque_left_nm, snap.torque_right_nm, snap.saturation,
+        *snap.theta_v, *snap.theta_w,
+        float(np.sqrt(max(cov[0] + cov[4], 0.0) / 2)) if cov else np.nan, float(snap.terminal),
+    )

@@ -1,0 +1,184 @@
+"""The simulated robot body: the paper's dynamic model with its wheels and encoders.
+
+State: pose (x, y, h) in the field frame, forward speed ``v`` (m/s), yaw rate
+``w`` (rad/s), a lateral skid speed ``u`` (m/s, zero unless pushed sideways),
+the two motor torques (N·m) and the two wheel angles (rad).
+
+Dynamics (errata eqs. 1-3, reduced to the body frame, left wheel 1, right 2)::
+
+    m v̇ = (τ_l + τ_r)/R − c v − F_c sgn v + F_ext·ĥ
+    I ẇ = L (τ_r − τ_l)/R − c_w w − M_c sgn w
+
+with the non-holonomic constraint ``ẋ sin h − ẏ cos h = 0`` held by the
+wheels (a sideways push skids and decays in ``skid_time_s``).  Each motor
+follows its commanded torque with a first-order lag and saturates at
+``torque_max_nm``.  Encoders count ``encoder_counts_per_rev`` a revolution of
+the wheel and report whole counts.
+
+Disturbances (see ``sim.disturbances``) act through :class:`Effects`: a
+blocked wheel pins that wheel's ground speed to zero (the robot pivots about
+it), slip spins a wheel faster than the ground moves and weakens its grip, a
+constant force (the power cable) and impulses (pushes) act on the body.
+
+Inputs: commanded wheel torques (N·m) and ``dt_s``.  Outputs: the true pose
+and the encoder counts.  No wall clock, no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from racbot.server.config import RobotParams
+from racbot.server.geometry import Pose, wrap_angle
+
+
+@dataclass(slots=True)
+class Effects:
+    """What the disturbances do to the body during one physics step."""
+
+    blocked_left: bool = False
+    blocked_right: bool = False
+    slip_left: float = 0.0
+    slip_right: float = 0.0
+    force_world_n: tuple[float, float] = (0.0, 0.0)
+    impulse_world_ns: tuple[float, float] = (0.0, 0.0)
+    angular_impulse_nms: float = 0.0
+
+
+NO_EFFECTS = Effects()
+
+
+@dataclass(slots=True)
+class BodyState:
+    x: float = 0.0
+    y: float = 0.0
+    h: float = 0.0
+    v: float = 0.0
+    w: float = 0.0
+    u: float = 0.0
+    torque_left: float = 0.0
+    torque_right: float = 0.0
+    wheel_left_rad: float = 0.0
+    wheel_right_rad: float = 0.0
+
+
+@dataclass(slots=True)
+class RobotBody:
+    """One simulated differential-drive robot.
+
+    ``params`` is the *true* robot, which may differ from the controller's
+    model.  ``odometry_noise_m2pm`` adds a random walk to each wheel's
+    measured travel: variance per metre rolled (wheel-ground contact noise).
+    """
+
+    params: RobotParams
+    state: BodyState = field(default_factory=BodyState)
+    odometry_noise_m2pm: float = 0.0
+    skid_time_s: float = 0.05
+    seed: int = 0
+    _rng: np.random.Generator = field(init=False, repr=False)
+    _encoder_offset_left_rad: float = field(default=0.0, init=False)
+    _encoder_offset_right_rad: float = field(default=0.0, init=False)
+
+    def __post_init__(self) -> None:
+        self._rng = np.random.default_rng(self.seed)
+
+    @classmethod
+    def at(cls, params: RobotParams, pose: Pose, **kwargs: object) -> "RobotBody":
+        return cls(params, BodyState(x=pose.x, y=pose.y, h=wrap_angle(pose.h)), **kwargs)  # type: ignore[arg-type]
+
+    @property
+    def pose(self) -> Pose:
+        s = self.state
+        return Pose(s.x, s.y, s.h)
+
+    @property
+    def encoder_counts(self) -> tuple[int, int]:
+        """Whole encoder counts of the (left, right) wheel since start."""
+        s = self.state
+        scale = self.params.encoder_counts_per_rev / (2 * math.pi)
+        return (math.floor((s.wheel_left_rad + self._encoder_offset_left_rad) * scale),
+                math.floor((s.wheel_right_rad + self._encoder_offset_right_rad) * scale))
+
+    def step(self, dt_s: float, torque_cmd: tuple[float, float], effects: Effects = NO_EFFECTS) -> None:
+        p = self.params
+        s = self.state
+        R = p.wheel_radius_m
+        L = p.half_base_m
+
+        # Motors: first-order lag towards the command, then the torque limit.
+        lim = p.torque_max_nm
+        cmd_l = min(max(torque_cmd[0], -lim), lim)
+        cmd_r = min(max(torque_cmd[1], -lim), lim)
+        k = 1.0 if p.motor_time_constant_s == 0 else 1.0 - math.exp(-dt_s / p.motor_time_constant_s)
+        s.torque_left += (cmd_l - s.torque_left) * k
+        s.torque_right += (cmd_r - s.torque_right) * k
+
+        # Wheel forces on the ground; a slipping wheel transmits less.
+        f_l = s.torque_left / R * (1.0 - effects.slip_left)
+        f_r = s.torque_right / R * (1.0 - effects.slip_right)
+        ch, sh = math.cos(s.h), math.sin(s.h)
+        fx, fy = effects.force_world_n
+        force = f_l + f_r + fx * ch + fy * sh - p.viscous_linear_nspm * s.v
+        moment = L * (f_r - f_l) - p.viscous_angular_nmsprad * s.w
+
+        v_new = s.v + force / p.mass_kg * dt_s
+        w_new = s.w + moment / p.inertia_kgm2 * dt_s
+        v_new = _coulomb(v_new, p.coulomb_force_n / p.mass_kg * dt_s)
+        w_new = _coulomb(w_new, p.coulomb_moment_nm / p.inertia_kgm2 * dt_s)
+
+        # Impulses (pushes): the forward part and the moment change (v, w);
+        # the sideways part makes the robot skid.
+        ix, iy = effects.impulse_world_ns
+        v_new += (ix * ch + iy * sh) / p.mass_kg
+        u_new = s.u * math.exp(-dt_s / self.skid_time_s) + (-ix * sh + iy * ch) / p.mass_kg
+        w_new += effects.angular_impulse_nms / p.inertia_kgm2
+
+        # A blocked wheel: the impulse at that wheel that zeroes its ground
+        # speed, v ∓ L w = 0, applied through the body's mass and inertia.
+        eff_inv = 1.0 / p.mass_kg + L * L / p.inertia_kgm2
+        if effects.blocked_left and effects.blocked_right:
+            v_new = w_new = 0.0
+        elif effects.blocked_left:
+            lam = -(v_new - L * w_new) / eff_inv
+            v_new += lam / p.mass_kg
+            w_new -= L * lam / p.inertia_kgm2
+        elif effects.blocked_right:
+            lam = -(v_new + L * w_new) / eff_inv
+            v_new += lam / p.mass_kg
+            w_new += L * lam / p.inertia_kgm2
+
+        # Pose: exact arc for (v, w) over the step, plus the skid.
+        dh = w_new * dt_s
+        if abs(dh) < 1e-9:
+            dx_body, dy_body = v_new * dt_s, 0.0
+        else:
+            radius = v_new / w_new
+            dx_body, dy_body = radius * math.sin(dh), radius * (1.0 - math.cos(dh))
+        dy_body += u_new * dt_s
+        s.x += dx_body * ch - dy_body * sh
+        s.y += dx_body * sh + dy_body * ch
+        s.h = wrap_angle(s.h + dh)
+        s.v, s.w, s.u = v_new, w_new, u_new
+
+        # Wheels: ground travel of each wheel, faster when slipping.
+        travel_l = 0.0 if effects.blocked_left else (v_new - L * w_new) * dt_s / (1.0 - effects.slip_left)
+        travel_r = 0.0 if effects.blocked_right else (v_new + L * w_new) * dt_s / (1.0 - effects.slip_right)
+        s.wheel_left_rad += travel_l / R
+        s.wheel_right_rad += travel_r / R
+        if self.odometry_noise_m2pm > 0.0:
+            sd = math.sqrt(self.odometry_noise_m2pm)
+            self._encoder_offset_left_rad += sd * math.sqrt(abs(travel_l)) * self._rng.standard_normal() / R
+            self._encoder_offset_right_rad += sd * math.sqrt(abs(travel_r)) * self._rng.standard_normal() / R
+
+
+def _coulomb(speed: float, dv: float) -> float:
+    """Coulomb friction of at most ``dv`` this step: opposes motion, never reverses it."""
+    if speed > dv:
+        return speed - dv
+    if speed < -dv:
+        return speed + dv
+    return 0.0

@@ -1,0 +1,386 @@
+"""The paper's experiments, reproduced in lockstep and measured.
+
+Each scenario is a function ``(seed, progress) -> ScenarioResult`` registered
+in ``SCENARIOS``; ``racbot scenario NAME`` runs one.  A result carries the
+metrics (SI units, the names of the issue's acceptance list), the traces a
+figure is drawn from and the scenario's own acceptance checks.
+
+All metrics are measured against the simulator's ground truth, never against
+the controller's own estimate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from racbot.server.commands import Halt, SetPosition, SetVelocity
+from racbot.server.config import ControllerConfig, default_config
+from racbot.server.estimator import PoseEstimator
+from racbot.server.geometry import Pose, wrap_angle
+from racbot.sim.camera import Camera, CameraParams
+from racbot.sim.disturbances import BlockedWheel, CableDrag, Script
+from racbot.sim.lockstep import ROBOT_KEY, Lockstep, Trace
+from racbot.sim.robot import RobotBody
+
+Progress = Callable[[str], None]
+
+
+@dataclass
+class ScenarioResult:
+    name: str
+    metrics: dict[str, float | list[float]]
+    checks: list[tuple[str, bool]]
+    traces: dict[str, Trace] = field(default_factory=dict)
+    extra: dict[str, object] = field(default_factory=dict)
+
+    @property
+    def passed(self) -> bool:
+        return all(ok for _, ok in self.checks)
+
+
+def _quiet(_: str) -> None:
+    pass
+
+
+def _settle_time(t: np.ndarray, err: np.ndarray, threshold: float, t_from: float) -> float:
+    """Time after ``t_from`` until ``err`` stays below ``threshold`` (inf if never)."""
+    idx = np.nonzero(t >= t_from)[0]
+    if idx.size == 0:
+        return math.inf
+    tail = err[idx] >= threshold
+    if not tail.any():
+        return 0.0
+    last_bad = idx[np.nonzero(tail)[0][-1]]
+    if last_bad >= len(t) - 1:
+        return math.inf
+    return float(t[last_bad + 1] - t_from)
+
+
+def _rmse(a: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(a)))) if a.size else math.nan
+
+
+def _estimate_vs_vision(trace: Trace, t_from: float = 0.5) -> tuple[float, float]:
+    """Position RMSE of the fused estimate and of the raw vision, both against truth."""
+    t = trace["t"]
+    sel = t >= t_from
+    est = _rmse(np.hypot(trace["est_x"][sel] - trace["x"][sel], trace["est_y"][sel] - trace["y"][sel]))
+    vis = trace.vision
+    vis = vis[(vis[:, 0] >= t_from) & (vis[:, 4] == 0)]
+    tx = np.interp(vis[:, 0], t, trace["x"])
+    ty = np.interp(vis[:, 0], t, trace["y"])
+    return est, _rmse(np.hypot(vis[:, 1] - tx, vis[:, 2] - ty))
+
+
+# --- Fig. 2: the filter alone, open loop -----------------------------------
+
+FIG2_SIGMA_VIS_M = 0.01          # σ²_vis = 1 cm²
+FIG2_ODO_VAR_M2PM = 1e-4         # σ²_odo = 1 cm² per metre of wheel travel
+
+
+def fig2_filter(seed: int = 0, progress: Progress = _quiet) -> ScenarioResult:
+    """Open loop, straight along +x at constant torque; the EKF fuses noisy odometry and vision.
+
+    Units of the paper's σ²_vis = σ²_odo = 1: σ²_vis = 1 cm² of vision
+    position noise per axis, σ²_odo = 1 cm² of wheel-travel variance per
+    metre rolled (a random walk on each wheel).
+    """
+    cfg = default_config()
+    est_params = cfg.estimator
+    import dataclasses
+    est_params = dataclasses.replace(est_params, vision_sigma_m=FIG2_SIGMA_VIS_M,
+                                     odo_wheel_var_m2pm=FIG2_ODO_VAR_M2PM)
+    body = RobotBody.at(cfg.robot, Pose(0.0, 0.0, 0.0), odometry_noise_m2pm=FIG2_ODO_VAR_M2PM, seed=seed + 1)
+    camera = Camera(CameraParams(sigma_m=FIG2_SIGMA_VIS_M, drop_probability=0.0, outlier_probability=0.0), seed=seed)
+    est = PoseEstimator(est_params, cfg.robot, initial=Pose(0.0, 0.0, 0.0))
+    dt, duration, torque = 0.001, 10.0, 0.02
+    last = body.encoder_counts
+    mpc = cfg.robot.metres_per_count
+    rows, vis_rows = [], []
+    for k in range(int(duration / dt)):
+        t = k * dt
+        camera.step(t, {ROBOT_KEY: body.pose})
+        if k % 2 == 0:
+            counts = body.encoder_counts
+            est.predict(t, (counts[0] - last[0]) * mpc, (counts[1] - last[1]) * mpc)
+            last = counts
+            for frame in camera.arrived(t):
+                meas = frame.pose_of(ROBOT_KEY)
+                if meas is not None:
+                    est.add_vision(t, meas)
+                    vis_rows.append((meas.t_capture_s, meas.x, meas.y, meas.h, 0.0))
+            p = est.pose
+            s = body.state
+            rows.append((t, s.x, s.y, s.h, p.x, p.y, p.h))
+        body.step(dt, (torque, torque))
+    arr = np.array(rows)
+    cols = dict(zip(("t", "x", "y", "h", "est_x", "est_y", "est_h"), arr.T))
+    trace = Trace(cols, [], np.array(vis_rows), [])
+    est_rmse, vis_rmse = _estimate_vs_vision(trace)
+    metrics = {"estimate_rmse_m": est_rmse, "vision_rmse_m": vis_rmse,
+               "distance_travelled_m": float(arr[-1, 1])}
+    checks = [("fused estimate RMSE below raw vision RMSE", est_rmse < vis_rmse)]
+    return ScenarioResult("fig2-filter", metrics, checks, {"run": trace})
+
+
+# --- Fig. 3A: setPosition with the cable drag ------------------------------
+
+FIG3A_START = Pose(-0.75, 0.55, -0.4)
+FIG3A_DRAG_N = 1.5
+
+
+def fig3a_setpoint(seed: int = 0, progress: Progress = _quiet) -> ScenarioResult:
+    """setPosition to (0, 0, 0) from about 0.93 m away, a 1.5 N cable pulling back to its anchor."""
+    cfg = default_config()
+    script = Script([CableDrag(FIG3A_DRAG_N, anchor_x_m=-3.0, anchor_y_m=2.0)])
+    sim = Lockstep(cfg, FIG3A_START, script=script, seed=seed)
+    t_cmd = 0.2
+    sim.schedule(t_cmd, SetPosition(0.0, 0.0, 0.0, seq=1))
+    trace = sim.run(6.0)
+    t = trace["t"]
+    pos_err = np.hypot(trace["x"], trace["y"])
+    head_err = np.abs([wrap_angle(h) for h in trace["h"]])
+    settled = np.maximum(pos_err / 0.005, head_err / math.radians(1.0))
+    metrics = {
+        "final_position_error_m": float(pos_err[-1]),
+        "final_heading_error_rad": float(head_err[-1]),
+        "settle_time_s": _settle_time(t, settled, 1.0, t_cmd),
+        "final_y_error_m": float(abs(trace["y"][-1])),
+        "drag_force_n": FIG3A_DRAG_N,
+    }
+    arrived = trace.events_of("arrived")
+    metrics["arrived_event_s"] = arrived[0].t_s - t_cmd if arrived else math.inf
+    checks = [
+        ("final position error <= 5 mm", metrics["final_position_error_m"] <= 0.005),
+        ("final heading error <= 1 deg", metrics["final_heading_error_rad"] <= math.radians(1.0)),
+    ]
+    return ScenarioResult("fig3a-setpoint", metrics, checks, {"run": trace}, {"target": Pose(0, 0, 0)})
+
+
+# --- Fig. 3B: setVelocity, a blocked wheel twice, vision hidden -------------
+
+FIG3B_START = Pose(-2.0, 0.0, 0.0)
+FIG3B_BLOCKS = ((3.0, 3.8), (7.0, 7.8))
+FIG3B_OCCLUSION = (5.0, 6.0)
+
+
+def fig3b_velocity(seed: int = 0, progress: Progress = _quiet) -> ScenarioResult:
+    """setVelocity 0.3 m/s at angle 0; the left wheel held twice; the marker hidden for 1 s."""
+    cfg = default_config()
+    script = Script([BlockedWheel("left", a, b) for a, b in FIG3B_BLOCKS])
+    sim = Lockstep(cfg, FIG3B_START, script=script, seed=seed)
+    sim.camera.occlude(ROBOT_KEY, *FIG3B_OCCLUSION)
+    t_cmd = 0.2
+    sim.schedule(t_cmd, SetVelocity(0.3, 0.0, seq=1))
+    trace = sim.run(11.0)
+    t = trace["t"]
+    lateral = np.abs(trace["y"] - FIG3B_START.y)
+    after_start = t >= 1.5
+    recoveries = [_settle_time(t[t < (FIG3B_BLOCKS[i + 1][0] if i + 1 < len(FIG3B_BLOCKS) else t[-1] + 1)],
+                               lateral[t < (FIG3B_BLOCKS[i + 1][0] if i + 1 < len(FIG3B_BLOCKS) else t[-1] + 1)],
+                               0.01, end)
+                  for i, (_, end) in enumerate(FIG3B_BLOCKS)]
+    occl = (t >= FIG3B_OCCLUSION[0]) & (t <= FIG3B_OCCLUSION[1])
+    est_err = np.hypot(trace["est_x"] - trace["x"], trace["est_y"] - trace["y"])
+    est_rmse, vis_rmse = _estimate_vs_vision(trace)
+    metrics = {
+        "max_lateral_error_m": float(lateral[after_start].max()),
+        "recovery_time_s": float(max(recoveries)),
+        "recovery_times_s": [float(r) for r in recoveries],
+        "max_estimate_error_during_occlusion_m": float(est_err[occl].max()),
+        "estimate_rmse_m": est_rmse,
+        "vision_rmse_m": vis_rmse,
+    }
+    checks = [
+        ("back within 1 cm of the line after each block", all(math.isfinite(r) for r in recoveries)),
+        ("estimate within 3 cm of truth during the occlusion", metrics["max_estimate_error_during_occlusion_m"] <= 0.03),
+    ]
+    return ScenarioResult("fig3b-velocity", metrics, checks, {"run": trace},
+                          {"blocks": FIG3B_BLOCKS, "occlusion": FIG3B_OCCLUSION})
+
+
+# --- Fig. 3C: a sequence of setVelocity, then halt ---------------------------
+
+FIG3C_START = Pose(-2.0, -1.0, 0.5)
+FIG3C_COMMANDS = ((0.2, 0.0), (2.5, 1.3), (4.5, 1.3))
+FIG3C_HALT_S = 6.5
+
+
+def fig3c_sequence(seed: int = 0, progress: Progress = _quiet) -> ScenarioResult:
+    """setVelocity 0.3 m/s at 0 rad, then twice at 1.3 rad, then halt."""
+    cfg = default_config()
+    sim = Lockstep(cfg, FIG3C_START, seed=seed)
+    for i, (t_s, angle) in enumerate(FIG3C_COMMANDS):
+        sim.schedule(t_s, SetVelocity(0.3, angle, seq=i + 1))
+    sim.schedule(FIG3C_HALT_S, Halt(seq=len(FIG3C_COMMANDS) + 1))
+    trace = sim.run(9.0)
+    t = trace["t"]
+    settles = []
+    for i, (t_s, angle) in enumerate(FIG3C_COMMANDS):
+        t_end = FIG3C_COMMANDS[i + 1][0] if i + 1 < len(FIG3C_COMMANDS) else FIG3C_HALT_S
+        sel = t < t_end
+        err = np.abs([wrap_angle(h - angle) for h in trace["h"][sel]])
+        settles.append(_settle_time(t[sel], err, math.radians(2.0), t_s))
+    i_halt = trace.index_at(FIG3C_HALT_S)
+    speed_at_halt = float(abs(trace["v"][i_halt]))
+    stop_dist = float(math.hypot(trace["x"][-1] - trace["x"][i_halt], trace["y"][-1] - trace["y"][i_halt]))
+    bound = speed_at_halt ** 2 / (2 * cfg.limits.d_max_mps2) + 0.02
+    est_rmse, vis_rmse = _estimate_vs_vision(trace)
+    metrics = {
+        "heading_settle_time_s": [float(s) for s in settles],
+        "halt_stop_distance_m": stop_dist,
+        "halt_stop_bound_m": bound,
+        "speed_at_halt_mps": speed_at_halt,
+        "final_speed_mps": float(abs(trace["v"][-1])),
+        "estimate_rmse_m": est_rmse,
+        "vision_rmse_m": vis_rmse,
+    }
+    halted = trace.events_of("halted")
+    metrics["halted_event_after_s"] = halted[0].t_s - FIG3C_HALT_S if halted else math.inf
+    checks = [
+        ("each heading change settles within 2 deg in under 1.5 s", all(s < 1.5 for s in settles)),
+        ("stops within v^2/(2 a_max) + 2 cm after halt", stop_dist <= bound),
+        ("estimate RMSE below vision RMSE", est_rmse < vis_rmse),
+    ]
+    return ScenarioResult("fig3c-sequence", metrics, checks, {"run": trace})
+
+
+# --- A battery of random setpoints -----------------------------------------
+
+BATTERY_RUNS = 100
+BATTERY_TIME_BOUND_S = 12.0
+BATTERY_TOL_M = 0.005
+BATTERY_TOL_RAD = math.radians(1.0)
+BATTERY_HOLD_S = 0.5
+
+
+def _random_pose(rng: np.random.Generator, cfg: ControllerConfig) -> Pose:
+    margin = cfg.robot.body_radius_m + 0.2
+    return Pose(float(rng.uniform(-cfg.field.length_m / 2 + margin, cfg.field.length_m / 2 - margin)),
+                float(rng.uniform(-cfg.field.width_m / 2 + margin, cfg.field.width_m / 2 - margin)),
+                float(rng.uniform(-math.pi, math.pi)))
+
+
+def battery_run(cfg: ControllerConfig, start: Pose, target: Pose, seed: int) -> dict[str, float]:
+    """One setPosition with heading; stops early once arrived and held for BATTERY_HOLD_S."""
+    sim = Lockstep(cfg, start, seed=seed)
+    t_cmd = 0.2
+    sim.schedule(t_cmd, SetPosition(target.x, target.y, target.h, seq=1))
+    trace = sim.run(t_cmd)
+    arrived_s = math.inf
+    while sim.now_s < t_cmd + BATTERY_TIME_BOUND_S:
+        trace = sim.run(0.25)
+        arrivals = trace.events_of("arrived")
+        if arrivals and math.isinf(arrived_s):
+            arrived_s = arrivals[0].t_s - t_cmd
+        if math.isfinite(arrived_s) and sim.now_s - t_cmd >= arrived_s + BATTERY_HOLD_S:
+            break
+    pose = sim.body.pose
+    pos_err = pose.distance_to(target)
+    head_err = abs(wrap_angle(target.h - pose.h))
+    ok = math.isfinite(arrived_s) and pos_err <= BATTERY_TOL_M and head_err <= BATTERY_TOL_RAD
+    return {"position_error_m": pos_err, "heading_error_rad": head_err, "time_to_arrive_s": arrived_s,
+            "success": float(ok), "distance_m": start.distance_to(target)}
+
+
+def setpoint_battery(seed: int = 0, progress: Progress = _quiet, runs: int = BATTERY_RUNS) -> ScenarioResult:
+    """``runs`` seeded random start and target poses across the field, each with a random heading.
+
+    Success: the robot reports arrival and, after holding for 0.5 s, its true
+    pose is within 5 mm and 1° of the target, all within 12 s of the command.
+    """
+    cfg = default_config()
+    rng = np.random.default_rng(seed)
+    results, pairs = [], []
+    for i in range(runs):
+        start, target = _random_pose(rng, cfg), _random_pose(rng, cfg)
+        results.append(battery_run(cfg, start, target, seed=seed * 1000 + i))
+        pairs.append((start, target))
+        progress(f"battery run {i + 1}/{runs}: {results[-1]['position_error_m'] * 1000:.2f} mm")
+    pos = np.array([r["position_error_m"] for r in results])
+    head = np.array([r["heading_error_rad"] for r in results])
+    times = np.array([r["time_to_arrive_s"] for r in results])
+    success = float(np.mean([r["success"] for r in results]))
+    metrics = {
+        "runs": float(runs),
+        "success_rate": success,
+        "p95_position_error_m": float(np.percentile(pos, 95)),
+        "max_position_error_m": float(pos.max()),
+        "p95_heading_error_rad": float(np.percentile(head, 95)),
+        "p95_time_to_arrive_s": float(np.percentile(times, 95)),
+        "time_bound_s": BATTERY_TIME_BOUND_S,
+    }
+    checks = [("success rate 100 % (5 mm / 1 deg)", success == 1.0),
+              ("p95 position error <= 3 mm", metrics["p95_position_error_m"] <= 0.003)]
+    return ScenarioResult("setpoint-battery", metrics, checks, extra={"results": results, "pairs": pairs})
+
+
+# --- Latency compensation on and off ---------------------------------------
+
+def _square_drive(sim: Lockstep, speed: float = 1.0, leg_s: float = 1.5) -> float:
+    t = 0.2
+    for i, angle in enumerate((0.0, math.pi / 2, math.pi, -math.pi / 2)):
+        sim.schedule(t, SetVelocity(speed, angle, seq=i + 1))
+        t += leg_s
+    sim.schedule(t, Halt(seq=9))
+    return t + 1.0
+
+
+def latency_ablation(seed: int = 0, progress: Progress = _quiet) -> ScenarioResult:
+    """The same 1 m/s square drive with vision-latency compensation on, then off."""
+    cfg = default_config()
+    traces, rmse = {}, {}
+    for label, on in (("with", True), ("without", False)):
+        run_cfg = cfg.replace(estimator={"latency_compensation": on})
+        sim = Lockstep(run_cfg, Pose(-1.0, -1.0, 0.0), seed=seed)
+        duration = _square_drive(sim)
+        trace = sim.run(duration)
+        sel = trace["t"] >= 0.5
+        rmse[label] = _rmse(np.hypot(trace["est_x"][sel] - trace["x"][sel], trace["est_y"][sel] - trace["y"][sel]))
+        traces[label] = trace
+        progress(f"latency compensation {'on' if on else 'off'}: RMSE {rmse[label] * 1000:.2f} mm")
+    metrics = {"rmse_with_compensation_m": rmse["with"], "rmse_without_compensation_m": rmse["without"],
+               "latency_s": CameraParams().latency_s}
+    checks = [("compensation at least halves the RMSE", rmse["with"] <= rmse["without"] / 2)]
+    return ScenarioResult("latency-ablation", metrics, checks, traces)
+
+
+# --- Model mismatch: adaptation on and off ---------------------------------
+
+MISMATCH = {"mass_kg": 1.4, "inertia_kgm2": 0.6, "viscous_linear_nspm": 1.4,
+            "viscous_angular_nmsprad": 1.4, "coulomb_force_n": 1.4, "coulomb_moment_nm": 0.6}
+
+
+def model_mismatch(seed: int = 0, progress: Progress = _quiet) -> ScenarioResult:
+    """True mass, inertia and friction ±40 % off the controller's model; MRAC on vs off."""
+    import dataclasses
+    cfg = default_config()
+    true_robot = dataclasses.replace(cfg.robot, **{k: getattr(cfg.robot, k) * f for k, f in MISMATCH.items()})
+    traces, rmse = {}, {}
+    for label, on in (("adaptive", True), ("fixed", False)):
+        run_cfg = cfg.replace(adaptive={"enabled": on})
+        sim = Lockstep(run_cfg, Pose(-1.0, -1.0, 0.0), true_robot=true_robot, seed=seed)
+        duration = _square_drive(sim, speed=1.5, leg_s=1.6)
+        trace = sim.run(duration)
+        sel = trace["t"] >= 0.5
+        rmse[label] = _rmse(np.hypot(trace["ref_x"][sel] - trace["x"][sel], trace["ref_y"][sel] - trace["y"][sel]))
+        traces[label] = trace
+        progress(f"adaptation {'on' if on else 'off'}: tracking RMSE {rmse[label] * 1000:.2f} mm")
+    metrics = {"tracking_rmse_adaptive_m": rmse["adaptive"], "tracking_rmse_fixed_m": rmse["fixed"]}
+    checks = [("adaptation lowers the tracking RMS error", rmse["adaptive"] < rmse["fixed"])]
+    return ScenarioResult("model-mismatch", metrics, checks, traces, {"mismatch": MISMATCH})
+
+
+SCENARIOS: dict[str, Callable[..., ScenarioResult]] = {
+    "fig2-filter": fig2_filter,
+    "fig3a-setpoint": fig3a_setpoint,
+    "fig3b-velocity": fig3b_velocity,
+    "fig3c-sequence": fig3c_sequence,
+    "setpoint-battery": setpoint_battery,
+    "latency-ablation": latency_ablation,
+    "model-mismatch": model_mismatch,
+}
