@@ -76,9 +76,16 @@ class AdaptiveChannel:
         if not self.adapt or saturated:
             return
         p = self.params
-        e = self._error
-        lo, hi = self._inertia_bounds
-        self.inertia = min(max(self.inertia - p.eps_inertia * e * self._regressor * dt_s, lo), hi)
-        lo, hi = self._friction_bounds
-        self.friction = min(max(self.friction - p.eps_friction * e * self._desired * dt_s, lo), hi)
-        self.bias = min(max(self.bias - p.eps_bias * e * dt_s, -p.bias_max), p.bias_max)
+        e_dt = self._error * dt_s
+        self.inertia = _project(self.inertia - p.eps_inertia * e_dt * self._regressor, *self._inertia_bounds)
+        self.friction = _project(self.friction - p.eps_friction * e_dt * self._desired, *self._friction_bounds)
+        self.bias = _project(self.bias - p.eps_bias * e_dt, -p.bias_max, p.bias_max)
+
+
+def _project(value: float, lo: float, hi: float) -> float:
+    """Parameter projection onto [lo, hi]."""
+    if value < lo:
+        return lo
+    if value > hi:
+        return hi
+    return value

@@ -18,7 +18,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 from enum import Enum
-from typing import Iterable, Sequence
+from typing import Iterable, NamedTuple, Sequence
 
 from racbot.server.adaptive import AdaptiveChannel, ChannelParams
 from racbot.server.allocation import wheel_torques
@@ -88,9 +88,12 @@ class Event:
     reason: str
 
 
-@dataclass(frozen=True, slots=True)
-class Snapshot:
-    """The controller's state after a tick (SI units)."""
+class Snapshot(NamedTuple):
+    """The controller's state after a tick (SI units).
+
+    Immutable like the other values; a NamedTuple because one is built every
+    tick and tuple construction is several times cheaper than a frozen dataclass.
+    """
 
     t_s: float
     mode: Mode
@@ -115,8 +118,7 @@ class Snapshot:
     estimator: EstimatorStats
 
 
-@dataclass(frozen=True, slots=True)
-class TickResult:
+class TickResult(NamedTuple):
     torque_left_nm: float
     torque_right_nm: float
     snapshot: Snapshot
@@ -156,6 +158,7 @@ class Controller:
         self._desired = (0.0, 0.0)
         self._desired_rate = (0.0, 0.0)
         self._held = False
+        self._encoder_fault_mps = _ENCODER_FAULT_FACTOR * config.limits.v_max_mps
         if initial_pose is not None:
             self.planner.hold(now_s, initial_pose)
             self._held = True
@@ -228,9 +231,10 @@ class Controller:
         else:
             d_left = d_right = 0.0
         self._counts.append((now_s, left, right))
-        if max(abs(d_left), abs(d_right)) > _ENCODER_FAULT_FACTOR * cfg.limits.v_max_mps * dt and self.mode is not Mode.FAULT:
+        jump = abs(d_left) if abs(d_left) > abs(d_right) else abs(d_right)
+        if jump > self._encoder_fault_mps * dt and self.mode is not Mode.FAULT:
             self.mode = Mode.FAULT
-            events.append(Event(now_s, "fault", None, f"encoder jump of {max(abs(d_left), abs(d_right)):.3f} m in one tick"))
+            events.append(Event(now_s, "fault", None, f"encoder jump of {jump:.3f} m in one tick"))
             d_left = d_right = 0.0
         self.estimator.predict(now_s, d_left, d_right)
         v_meas, w_meas = self._wheel_speeds()
@@ -344,10 +348,10 @@ class Controller:
                   v_d: float, w_d: float, tau_l: float, tau_r: float, scale: float, terminal: bool) -> Snapshot:
         stats = self.estimator.stats
         age = None if stats.last_vision_capture_s is None else now_s - stats.last_vision_capture_s
-        cov = self.estimator.covariance.ravel() if self.estimator.initialized else ()
+        cov = self.estimator.covariance_entries if self.estimator.initialized else ()
         return Snapshot(
             t_s=now_s, mode=self.mode, localized=self.estimator.initialized, pose=pose,
-            covariance=tuple(float(c) for c in cov), reference=ref, error=error,
+            covariance=cov, reference=ref, error=error,
             v_mps=v, w_radps=w, v_desired_mps=v_d, w_desired_radps=w_d,
             torque_left_nm=tau_l, torque_right_nm=tau_r, saturation=scale,
             theta_v=self.channel_v.theta, theta_w=self.channel_w.theta,

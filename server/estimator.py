@@ -188,6 +188,8 @@ class PoseEstimator:
         self._consecutive_rejections = 0
         self._applied = self._outliers = self._too_late = self._out_of_order = self._resets = 0
         self._newest_capture_s: float | None = None
+        self._stats: EstimatorStats | None = None
+        self._stats_key: tuple[object, ...] = ()
         if initial is not None:
             self.reset(initial, now_s)
 
@@ -210,9 +212,18 @@ class PoseEstimator:
         return np.array([[s[3], s[4], s[5]], [s[4], s[6], s[7]], [s[5], s[7], s[8]]])
 
     @property
+    def covariance_entries(self) -> tuple[float, ...]:
+        """P at the last tick, row-major as nine floats (cheaper than ``covariance``)."""
+        s = self._require_state()
+        return (s[3], s[4], s[5], s[4], s[6], s[7], s[5], s[7], s[8])
+
+    @property
     def stats(self) -> EstimatorStats:
-        return EstimatorStats(self._applied, self._outliers, self._too_late, self._out_of_order,
-                              self._resets, self._newest_capture_s)
+        counts = (self._applied, self._outliers, self._too_late, self._out_of_order,
+                  self._resets, self._newest_capture_s)
+        if self._stats is None or self._stats_key != counts:  # rebuilt only when a counter moved
+            self._stats_key, self._stats = counts, EstimatorStats(*counts)
+        return self._stats
 
     # --- inputs --------------------------------------------------------------
     def predict(self, now_s: float, d_left_m: float, d_right_m: float) -> None:
@@ -264,11 +275,15 @@ class PoseEstimator:
             self._accept(t_c)
             return VisionOutcome.RESET
         bisect.insort_right(entry.frames, frame, key=_frame_time)
+        noise = self._noise
         for k in range(j + 1, len(hist)):  # re-predict every later tick from the corrected state
             tick = hist[k]
             tick.state = s
             nxt = hist[k + 1] if k + 1 < len(hist) else None
-            s = self._advance(s, tick.t_s, tick.frames, nxt)  # type: ignore[assignment]
+            if nxt is not None and not tick.frames and nxt.t0_s == tick.t_s:
+                s = _odometry_step(s, nxt.dd_m, nxt.dh_rad, noise)  # fast path: a whole tick, no frame
+            else:
+                s = self._advance(s, tick.t_s, tick.frames, nxt)  # type: ignore[assignment]
         self._live = s
         self._accept(t_c)
         return VisionOutcome.APPLIED

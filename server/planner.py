@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 from bisect import bisect_right
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -54,9 +55,12 @@ _GL_W = (5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0)
 _GL5_X, _GL5_W = np.polynomial.legendre.leggauss(5)
 
 
-@dataclass(frozen=True, slots=True)
-class Reference:
-    """The reference state at one instant (m, m, rad, m/s, rad/s, m/s², rad/s²)."""
+class Reference(NamedTuple):
+    """The reference state at one instant (m, m, rad, m/s, rad/s, m/s², rad/s²).
+
+    A NamedTuple rather than a frozen dataclass: one is built every tick and
+    tuple construction is several times cheaper.
+    """
 
     x: float
     y: float

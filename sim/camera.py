@@ -12,9 +12,10 @@ Outputs: ``arrived(now_s)`` pops the ``VisionFrame``s whose arrival time has
 come, in arrival order; ``VisionFrame.pose_of(key)`` gives the
 ``VisionPose`` the controller consumes.
 
-Model: frames are captured at the instants ``t_k = k / rate_hz``,
-``k = 0, 1, 2, ...``, each with the pose passed at the first step whose
-``now_s >= t_k`` (1 ms late at most at 1 kHz).  A whole frame is lost with
+Model: frames are due at the instants ``t_k = k / rate_hz``,
+``k = 0, 1, 2, ...``; each is taken at the first step whose ``now_s >= t_k``
+with the pose passed then, and stamped with that step's time, so its
+``t_capture_s`` is exact for its pose (a real camera's shutter time is).  A whole frame is lost with
 ``drop_probability``.  Each detection gets Gaussian noise (``sigma_m`` per
 axis, ``sigma_rad`` on the heading, which is then wrapped to (-π, π]); with
 ``outlier_probability`` its position instead jumps to the true position plus
@@ -157,6 +158,13 @@ class Camera:
     def _is_occluded(self, key: Hashable, t_s: float) -> bool:
         return any(start <= t_s < end for start, end in self._occlusions.get(key, ()))
 
+    @property
+    def next_capture_s(self) -> float:
+        """When the next frame is due (-inf before the first ``step``); a runner may skip steps before it."""
+        if self._next_k is None:
+            return -math.inf
+        return self._next_k / self.params.rate_hz - _TIME_EPS_S
+
     def step(self, now_s: float, true_poses: Mapping[Hashable, Pose]) -> None:
         """Capture every instant ``k / rate_hz`` in (previous ``now_s``, ``now_s``].
 
@@ -175,12 +183,11 @@ class Camera:
                 k += 1
             self._next_k = k
         while self._next_k / rate <= now_s + _TIME_EPS_S:
-            self._capture(self._next_k, true_poses)
+            self._capture(self._next_k, now_s, true_poses)
             self._next_k += 1
 
-    def _capture(self, k: int, true_poses: Mapping[Hashable, Pose]) -> None:
+    def _capture(self, k: int, t_capture_s: float, true_poses: Mapping[Hashable, Pose]) -> None:
         p = self.params
-        t_capture_s = k / p.rate_hz
         n = len(true_poses)
         # Fixed draw order per capture, whatever is dropped or occluded:
         # [drop, jitter], then per robot normals (x, y, h) and uniforms

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import Iterable, Literal
 
 from racbot.server.geometry import Pose
-from racbot.sim.robot import Effects
+from racbot.sim.robot import NO_EFFECTS, Effects
 
 Side = Literal["left", "right"]
 
@@ -102,6 +102,8 @@ class Script:
 
     def effects(self, t_s: float, dt_s: float, pose: Pose) -> Effects:
         """The effects during the step (t_s, t_s + dt_s] on a robot at ``pose``."""
+        if not self.items:
+            return NO_EFFECTS
         out = Effects()
         end = t_s + dt_s
         fx = fy = 0.0

@@ -103,12 +103,14 @@ class Lockstep:
         events: list[Event] = []
         torques = (0.0, 0.0)
         body, camera, controller = self.body, self.camera, self.controller
+        effects_at, steps_per_tick = self.script.effects, self._steps_per_tick
         next_progress = 0.0
         for _ in range(n_steps):
             t = self._step * dt
             pose = body.pose
-            camera.step(t, {ROBOT_KEY: pose})
-            if self._step % self._steps_per_tick == 0:
+            if t >= camera.next_capture_s:
+                camera.step(t, {ROBOT_KEY: pose})
+            if self._step % steps_per_tick == 0:
                 vision = []
                 for frame in camera.arrived(t):
                     for det in frame.detections:
@@ -129,7 +131,7 @@ class Lockstep:
                 if progress is not None and t >= next_progress:
                     progress(t)
                     next_progress = t + 1.0
-            body.step(dt, torques, self.script.effects(t, dt, pose))
+            body.step(dt, torques, effects_at(t, dt, pose))
             self._step += 1
         columns = {name: np.array(col) for name, col in zip(_TRACE_COLUMNS, zip(*rows))} if rows else \
             {name: np.zeros(0) for name in _TRACE_COLUMNS}

@@ -82,6 +82,8 @@ class RobotBody:
     _rng: np.random.Generator = field(init=False, repr=False)
     _encoder_offset_left_rad: float = field(default=0.0, init=False)
     _encoder_offset_right_rad: float = field(default=0.0, init=False)
+    _lag_dt_s: float = field(default=-1.0, init=False, repr=False)
+    _lag_k: float = field(default=1.0, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self._rng = np.random.default_rng(self.seed)
@@ -111,9 +113,15 @@ class RobotBody:
 
         # Motors: first-order lag towards the command, then the torque limit.
         lim = p.torque_max_nm
-        cmd_l = min(max(torque_cmd[0], -lim), lim)
-        cmd_r = min(max(torque_cmd[1], -lim), lim)
-        k = 1.0 if p.motor_time_constant_s == 0 else 1.0 - math.exp(-dt_s / p.motor_time_constant_s)
+        cmd_l, cmd_r = torque_cmd
+        if not -lim <= cmd_l <= lim:
+            cmd_l = lim if cmd_l > 0 else -lim
+        if not -lim <= cmd_r <= lim:
+            cmd_r = lim if cmd_r > 0 else -lim
+        if dt_s != self._lag_dt_s:
+            self._lag_dt_s = dt_s
+            self._lag_k = 1.0 if p.motor_time_constant_s == 0 else 1.0 - math.exp(-dt_s / p.motor_time_constant_s)
+        k = self._lag_k
         s.torque_left += (cmd_l - s.torque_left) * k
         s.torque_right += (cmd_r - s.torque_right) * k
 
@@ -133,14 +141,20 @@ class RobotBody:
         # Impulses (pushes): the forward part and the moment change (v, w);
         # the sideways part makes the robot skid.
         ix, iy = effects.impulse_world_ns
-        v_new += (ix * ch + iy * sh) / p.mass_kg
-        u_new = s.u * math.exp(-dt_s / self.skid_time_s) + (-ix * sh + iy * ch) / p.mass_kg
-        w_new += effects.angular_impulse_nms / p.inertia_kgm2
+        u_new = s.u
+        if ix or iy or effects.angular_impulse_nms:
+            v_new += (ix * ch + iy * sh) / p.mass_kg
+            u_new += (-ix * sh + iy * ch) / p.mass_kg
+            w_new += effects.angular_impulse_nms / p.inertia_kgm2
+        if u_new:
+            u_new *= math.exp(-dt_s / self.skid_time_s)
 
         # A blocked wheel: the impulse at that wheel that zeroes its ground
         # speed, v ∓ L w = 0, applied through the body's mass and inertia.
         eff_inv = 1.0 / p.mass_kg + L * L / p.inertia_kgm2
-        if effects.blocked_left and effects.blocked_right:
+        if not (effects.blocked_left or effects.blocked_right):
+            pass
+        elif effects.blocked_left and effects.blocked_right:
             v_new = w_new = 0.0
         elif effects.blocked_left:
             lam = -(v_new - L * w_new) / eff_inv

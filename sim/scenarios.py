@@ -11,6 +11,7 @@ the controller's own estimate.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Callable
@@ -90,9 +91,7 @@ def fig2_filter(seed: int = 0, progress: Progress = _quiet) -> ScenarioResult:
     metre rolled (a random walk on each wheel).
     """
     cfg = default_config()
-    est_params = cfg.estimator
-    import dataclasses
-    est_params = dataclasses.replace(est_params, vision_sigma_m=FIG2_SIGMA_VIS_M,
+    est_params = dataclasses.replace(cfg.estimator, vision_sigma_m=FIG2_SIGMA_VIS_M,
                                      odo_wheel_var_m2pm=FIG2_ODO_VAR_M2PM)
     body = RobotBody.at(cfg.robot, Pose(0.0, 0.0, 0.0), odometry_noise_m2pm=FIG2_ODO_VAR_M2PM, seed=seed + 1)
     camera = Camera(CameraParams(sigma_m=FIG2_SIGMA_VIS_M, drop_probability=0.0, outlier_probability=0.0), seed=seed)
@@ -180,10 +179,10 @@ def fig3b_velocity(seed: int = 0, progress: Progress = _quiet) -> ScenarioResult
     t = trace["t"]
     lateral = np.abs(trace["y"] - FIG3B_START.y)
     after_start = t >= 1.5
-    recoveries = [_settle_time(t[t < (FIG3B_BLOCKS[i + 1][0] if i + 1 < len(FIG3B_BLOCKS) else t[-1] + 1)],
-                               lateral[t < (FIG3B_BLOCKS[i + 1][0] if i + 1 < len(FIG3B_BLOCKS) else t[-1] + 1)],
-                               0.01, end)
-                  for i, (_, end) in enumerate(FIG3B_BLOCKS)]
+    # Recovery after each block: until the lateral error stays under 1 cm, up to the next block.
+    window_ends = [b[0] for b in FIG3B_BLOCKS[1:]] + [math.inf]
+    recoveries = [_settle_time(t[t < stop], lateral[t < stop], 0.01, end)
+                  for (_, end), stop in zip(FIG3B_BLOCKS, window_ends)]
     occl = (t >= FIG3B_OCCLUSION[0]) & (t <= FIG3B_OCCLUSION[1])
     est_err = np.hypot(trace["est_x"] - trace["x"], trace["est_y"] - trace["y"])
     est_rmse, vis_rmse = _estimate_vs_vision(trace)
@@ -357,7 +356,6 @@ MISMATCH = {"mass_kg": 1.4, "inertia_kgm2": 0.6, "viscous_linear_nspm": 1.4,
 
 def model_mismatch(seed: int = 0, progress: Progress = _quiet) -> ScenarioResult:
     """True mass, inertia and friction ±40 % off the controller's model; MRAC on vs off."""
-    import dataclasses
     cfg = default_config()
     true_robot = dataclasses.replace(cfg.robot, **{k: getattr(cfg.robot, k) * f for k, f in MISMATCH.items()})
     traces, rmse = {}, {}

@@ -41,7 +41,8 @@ def test_sixty_hz_over_ten_seconds_gives_600_captures():
     assert len(frames) == camera.stats.frames_captured
     assert sorted(f.frame for f in frames) == list(range(len(frames)))
     for f in frames:
-        assert f.t_capture_s == f.frame / 60.0  # the capture instant exactly
+        # Taken at the first 1 ms step at or after k/60, and stamped with that step's time.
+        assert f.frame / 60.0 - 1e-9 <= f.t_capture_s < f.frame / 60.0 + 0.001
 
 
 def test_accumulated_time_still_captures_every_instant():

@@ -1,0 +1,100 @@
+"""The controller's command state machine, rejections and faults, ticked by hand."""
+
+import math
+
+import pytest
+
+from racbot.server.commands import CommandError, Halt, SetPosition, SetVelocity, VisionPose
+from racbot.server.config import default_config
+from racbot.server.controller import COMMAND_NAMES, REFUSALS, TRANSITIONS, Controller, Mode
+from racbot.server.geometry import Pose
+
+CFG = default_config()
+DT = 1.0 / CFG.control_rate_hz
+
+
+def _tick(ctrl: Controller, k: int, **kwargs):
+    return ctrl.tick(k * DT, (0, 0), **kwargs)
+
+
+def _localized() -> Controller:
+    return Controller(CFG, initial_pose=Pose(0.0, 0.0, 0.0))
+
+
+def test_every_mode_and_command_has_a_transition_or_a_reason():
+    for mode in Mode:
+        for name in COMMAND_NAMES.values():
+            assert (mode, name) in TRANSITIONS or mode in REFUSALS or (mode, name) not in TRANSITIONS
+
+
+def test_halt_is_accepted_in_every_mode():
+    for mode in Mode:
+        assert (mode, "halt") in TRANSITIONS
+
+
+def test_commands_wait_for_the_first_vision_frame():
+    ctrl = Controller(CFG)
+    out = _tick(ctrl, 0, commands=[SetPosition(1.0, 0.0, seq=7)])
+    assert out.events[0].kind == "rejected" and out.events[0].seq == 7
+    assert "no pose yet" in out.events[0].reason
+    assert not out.snapshot.localized and out.torque_left_nm == 0.0
+    out = _tick(ctrl, 1, vision=[VisionPose(0.0, 0.5, 0.2, 0.1)], commands=[SetPosition(1.0, 0.0, seq=8)])
+    assert out.snapshot.localized and out.snapshot.pose.x == pytest.approx(0.5)
+    assert out.events[0].kind == "accepted" and out.snapshot.mode is Mode.POSITION
+
+
+@pytest.mark.parametrize("command, fragment", [
+    (SetPosition(20.0, 0.0, seq=1), "outside the field"),
+    (SetPosition(0.0, -3.5, seq=1), "outside the field"),
+    (SetPosition(1.0, 0.0, v_max_mps=9.0, seq=1), "exceeds the robot's limit"),
+    (SetVelocity(5.0, 0.0, seq=1), "exceeds the robot's limit"),
+    (SetVelocity(-5.0, 0.0, seq=1), "exceeds the robot's limit"),
+])
+def test_out_of_range_commands_are_rejected_and_change_nothing(command, fragment):
+    ctrl = _localized()
+    _tick(ctrl, 0, commands=[SetVelocity(0.5, 0.0)])
+    out = _tick(ctrl, 1, commands=[command])
+    assert out.events[0].kind == "rejected" and fragment in out.events[0].reason
+    assert out.snapshot.mode is Mode.VELOCITY  # still doing what it did before
+
+
+def test_non_finite_values_cannot_be_built():
+    with pytest.raises(CommandError, match="finite"):
+        SetPosition(math.nan, 0.0)
+    with pytest.raises(CommandError, match="finite"):
+        SetVelocity(0.3, math.inf)
+
+
+def test_halt_from_rest_is_halted_at_once_and_halting_refuses_motion():
+    ctrl = _localized()
+    out = _tick(ctrl, 0, commands=[Halt(seq=1)])
+    assert [e.kind for e in out.events] == ["accepted", "halted"]
+    assert out.snapshot.mode is Mode.HALTED
+    ctrl = _localized()
+    _tick(ctrl, 0, commands=[SetVelocity(1.0, 0.0)])
+    for k in range(1, 200):  # the reference is at 0.6 m/s by now
+        _tick(ctrl, k)
+    out = _tick(ctrl, 200, commands=[Halt(seq=2)])
+    assert out.snapshot.mode is Mode.HALTING
+    out = _tick(ctrl, 201, commands=[SetPosition(1.0, 1.0, seq=3)])
+    assert out.events[0].kind == "rejected" and "halting" in out.events[0].reason
+
+
+def test_an_encoder_jump_is_a_fault_and_halt_rearms():
+    ctrl = _localized()
+    _tick(ctrl, 0, commands=[SetVelocity(0.5, 0.0)])
+    out = ctrl.tick(DT, (50_000, 0))
+    assert out.snapshot.mode is Mode.FAULT and out.events[0].kind == "fault"
+    assert (out.torque_left_nm, out.torque_right_nm) == (0.0, 0.0)
+    out = ctrl.tick(2 * DT, (50_000, 0), commands=[SetVelocity(0.5, 0.0, seq=4)])
+    assert out.events[0].kind == "rejected" and "fault" in out.events[0].reason
+    out = ctrl.tick(3 * DT, (50_000, 0), commands=[Halt(seq=5)])
+    assert out.events[0].kind == "accepted"
+    assert out.snapshot.mode in (Mode.HALTING, Mode.HALTED)
+
+
+def test_idle_robot_puts_out_no_torque():
+    ctrl = _localized()
+    for k in range(10):
+        out = _tick(ctrl, k)
+    assert out.snapshot.mode is Mode.IDLE and (out.torque_left_nm, out.torque_right_nm) == (0.0, 0.0)

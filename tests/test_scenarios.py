@@ -1,0 +1,94 @@
+"""The paper's experiments at default noise, latency and seed: the acceptance figures."""
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from racbot.sim.scenarios import SCENARIOS, setpoint_battery
+
+
+@pytest.fixture(scope="module")
+def results():
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = SCENARIOS[name](seed=0)
+        return cache[name]
+    return get
+
+
+def test_fig2_the_fused_estimate_beats_raw_vision(results):
+    m = results("fig2-filter").metrics
+    assert m["estimate_rmse_m"] < m["vision_rmse_m"]
+
+
+def test_fig3a_setpoint_against_the_cable_drag(results):
+    m = results("fig3a-setpoint").metrics
+    assert m["final_position_error_m"] <= 0.005  # the paper: 10-20 mm
+    assert m["final_heading_error_rad"] <= math.radians(1.0)
+    assert math.isfinite(m["settle_time_s"])
+
+
+def test_fig3b_recovers_from_blocked_wheels_and_occlusion(results):
+    m = results("fig3b-velocity").metrics
+    assert all(math.isfinite(r) for r in m["recovery_times_s"])  # back within 1 cm of the line
+    assert m["max_estimate_error_during_occlusion_m"] <= 0.03
+    assert m["estimate_rmse_m"] < m["vision_rmse_m"]
+
+
+def test_fig3c_heading_changes_and_halt(results):
+    m = results("fig3c-sequence").metrics
+    assert all(s < 1.5 for s in m["heading_settle_time_s"])
+    assert m["halt_stop_distance_m"] <= m["halt_stop_bound_m"]
+    assert m["final_speed_mps"] < 0.01
+    assert m["estimate_rmse_m"] < m["vision_rmse_m"]
+
+
+def test_latency_compensation_at_least_halves_the_error(results):
+    m = results("latency-ablation").metrics
+    assert m["rmse_with_compensation_m"] <= m["rmse_without_compensation_m"] / 2
+
+
+def test_adaptation_lowers_the_tracking_error_under_model_mismatch(results):
+    m = results("model-mismatch").metrics
+    assert m["tracking_rmse_adaptive_m"] < m["tracking_rmse_fixed_m"]
+
+
+def test_setpoint_battery_all_arrive_within_5mm_and_1deg():
+    result = setpoint_battery(seed=0)
+    m = result.metrics
+    assert m["runs"] >= 100
+    assert m["success_rate"] == 1.0, [r for r in result.extra["results"] if not r["success"]]
+    assert m["p95_position_error_m"] <= 0.003
+    assert m["p95_heading_error_rad"] <= math.radians(1.0)
+
+
+def _racbot(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "racbot.client.cli", *args],
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_cli_lists_the_scenarios():
+    out = _racbot("scenario", "--list")
+    assert out.returncode == 0
+    for name in SCENARIOS:
+        assert name in out.stdout
+
+
+def test_cli_json_and_plot(tmp_path):
+    png = tmp_path / "fig3a.png"
+    out = _racbot("scenario", "fig3a-setpoint", "--json", "--plot", str(png))
+    assert out.returncode == 0, out.stderr
+    metrics = json.loads(out.stdout)  # one JSON object on stdout, progress on stderr
+    assert metrics["scenario"] == "fig3a-setpoint" and metrics["final_position_error_m"] <= 0.005
+    assert "running" in out.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+
+
+def test_cli_refuses_an_unknown_scenario():
+    out = _racbot("scenario", "fig9-nonsense")
+    assert out.returncode == 2 and "unknown scenario" in out.stderr
