@@ -42,14 +42,21 @@ class SetPosition:
 
 @dataclass(frozen=True, slots=True)
 class SetVelocity:
-    """Drive along the world-frame direction ``angle`` at speed ``v`` (v < 0: backwards)."""
+    """Drive along the world-frame direction ``angle`` at speed ``v`` (v < 0: backwards).
+
+    The vector holds for ``ttl_s`` seconds unless renewed, then the robot
+    brakes and reports a timeout; ``None`` means it holds until replaced.
+    """
 
     v: float
     angle: float
     seq: int | None = None
+    ttl_s: float | None = None
 
     def __post_init__(self) -> None:
-        _finite(self, v=self.v, angle=self.angle)
+        _finite(self, v=self.v, angle=self.angle, ttl_s=self.ttl_s)
+        if self.ttl_s is not None and self.ttl_s <= 0:
+            raise CommandError(f"SetVelocity: ttl must be > 0, got {self.ttl_s!r}")
 
 
 @dataclass(frozen=True, slots=True)

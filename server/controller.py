@@ -158,6 +158,8 @@ class Controller:
         self._desired = (0.0, 0.0)
         self._desired_rate = (0.0, 0.0)
         self._held = False
+        self._velocity_expires_s: float | None = None
+        self._timed_out = False
         self._encoder_fault_mps = _ENCODER_FAULT_FACTOR * config.limits.v_max_mps
         if initial_pose is not None:
             self.planner.hold(now_s, initial_pose)
@@ -165,10 +167,14 @@ class Controller:
 
     # -- commands -----------------------------------------------------------
 
+    def _mode_for_commands(self) -> Mode:
+        """Braking after a setVelocity timeout takes new commands as if halted."""
+        return Mode.HALTED if self.mode is Mode.HALTING and self._timed_out else self.mode
+
     def _refuse(self, command: Command) -> str | None:
         """Why a command cannot be honoured now, or None."""
         name = COMMAND_NAMES[type(command)]
-        if (self.mode, name) not in TRANSITIONS:
+        if (self._mode_for_commands(), name) not in TRANSITIONS:
             return REFUSALS.get(self.mode, f"{name} not allowed in mode {self.mode.value}")
         if isinstance(command, Halt):
             return None
@@ -191,7 +197,7 @@ class Controller:
         name = COMMAND_NAMES[type(command)]
         if reason is not None:
             return Event(now_s, "rejected", command.seq, reason)
-        self.mode = TRANSITIONS[(self.mode, name)]
+        self.mode = TRANSITIONS[(self._mode_for_commands(), name)]
         if isinstance(command, SetPosition):
             self.planner.set_position(now_s, pose, command.x, command.y, command.h, command.v_max_mps)
             target = self.planner.target
@@ -206,7 +212,10 @@ class Controller:
         self._path_end_s = None
         if isinstance(command, SetVelocity):
             self.planner.set_velocity(now_s, pose, command.v, command.angle)
+            self._velocity_expires_s = None if command.ttl_s is None else now_s + command.ttl_s
+            self._timed_out = False
             return Event(now_s, "accepted", command.seq, f"setVelocity {command.v:.3f} m/s at {command.angle:.3f} rad")
+        self._timed_out = False
         if self.mode is Mode.HALTING:
             self.planner.halt(now_s)
         return Event(now_s, "accepted", command.seq, "halt")
@@ -250,6 +259,12 @@ class Controller:
         for command in commands:
             events.append(self._apply(now_s, command, pose))
 
+        if (self.mode is Mode.VELOCITY and self._velocity_expires_s is not None
+                and now_s >= self._velocity_expires_s):
+            self.mode = Mode.HALTING
+            self._timed_out = True
+            self.planner.halt(now_s)
+            events.append(Event(now_s, "timeout", None, "setVelocity not renewed within its ttl: braking"))
         if self.mode is Mode.VELOCITY:
             self.planner.limit_lead(pose, _VELOCITY_LEAD_MAX_M)
         ref = self.planner.sample(now_s) if self._held else None

@@ -98,3 +98,26 @@ def test_idle_robot_puts_out_no_torque():
     for k in range(10):
         out = _tick(ctrl, k)
     assert out.snapshot.mode is Mode.IDLE and (out.torque_left_nm, out.torque_right_nm) == (0.0, 0.0)
+
+
+def test_a_setvelocity_times_out_then_brakes_and_takes_new_commands():
+    ctrl = _localized()
+    _tick(ctrl, 0, commands=[SetVelocity(0.5, 0.0, seq=1, ttl_s=0.2)])
+    kinds = []
+    for k in range(1, 100):  # 0.2 s ttl = 100 ticks at 500 Hz
+        kinds += [e.kind for e in _tick(ctrl, k).events]
+    assert kinds == []
+    out = _tick(ctrl, 100)
+    assert [e.kind for e in out.events] == ["timeout"] and out.snapshot.mode is Mode.HALTING
+    # Braking after a timeout is not a referee halt: a renewed command is taken.
+    out = _tick(ctrl, 101, commands=[SetVelocity(0.5, 0.0, seq=2, ttl_s=0.2)])
+    assert out.events[0].kind == "accepted" and out.snapshot.mode is Mode.VELOCITY
+
+
+def test_renewing_a_setvelocity_keeps_it_alive():
+    ctrl = _localized()
+    for k in range(0, 500, 50):  # renewed every 0.1 s with a 0.2 s ttl
+        out = _tick(ctrl, k, commands=[SetVelocity(0.5, 0.0, ttl_s=0.2)])
+        assert out.snapshot.mode is Mode.VELOCITY
+        for j in range(k + 1, k + 50):
+            assert "timeout" not in [e.kind for e in _tick(ctrl, j).events]

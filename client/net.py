@@ -1,0 +1,95 @@
+"""Opening Zenoh sessions the RACBOT-RT way: loopback by default, nothing else unless asked.
+
+Defaults: multicast scouting off, shared memory off (no ``/dev/shm`` files
+left behind), the field listening on ``tcp/127.0.0.1:7447`` and every other
+process connecting there.  ``--connect``, ``--listen``, ``--zenoh-config``
+and ``--prefix`` change that wherever a process joins the network.
+QoS is chosen here, once, for each kind of traffic (see protocol.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass, field
+
+import zenoh
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+@dataclass(frozen=True, slots=True)
+class NetConfig:
+    """Where a process joins the network."""
+
+    connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
+    listen: tuple[str, ...] = ()
+    mode: str = "peer"
+    zenoh_config: str | None = None
+    prefix: str = "racbot"
+    extra: dict[str, str] = field(default_factory=dict)
+
+    def zenoh(self) -> zenoh.Config:
+        conf = zenoh.Config.from_file(self.zenoh_config) if self.zenoh_config else zenoh.Config()
+        if not self.zenoh_config:
+            conf.insert_json5("scouting/multicast/enabled", "false")
+            conf.insert_json5("transport/shared_memory/enabled", "false")
+        conf.insert_json5("mode", json.dumps(self.mode))
+        if self.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        if self.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        for key, value in self.extra.items():
+            conf.insert_json5(key, value)
+        return conf
+
+
+def open_session(net: NetConfig) -> zenoh.Session:
+    return zenoh.open(net.zenoh())
+
+
+def add_net_args(parser: argparse.ArgumentParser, listen_default: bool = False) -> None:
+    """The Zenoh options every networked ``racbot`` command takes."""
+    g = parser.add_argument_group("network")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT}"
+                        + (", unless --listen is given)" if listen_default else ")"))
+    g.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help=f"Zenoh endpoint to listen on" + (f" (default {DEFAULT_ENDPOINT})" if listen_default else ""))
+    g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file (replaces the loopback defaults)")
+    g.add_argument("--prefix", default="racbot", help="key prefix, to run several fields on one network (default racbot)")
+
+
+def net_from_args(args: argparse.Namespace, listen_default: bool = False, mode: str = "peer") -> NetConfig:
+    """``listen_default``: the process listens on the default endpoint (the field) instead of connecting."""
+    connect = tuple(args.connect or ())
+    listen = tuple(args.listen or ())
+    if not connect and not listen:
+        if listen_default:
+            listen = (DEFAULT_ENDPOINT,)
+        else:
+            connect = (DEFAULT_ENDPOINT,)
+    return NetConfig(connect=connect, listen=listen, mode=mode, zenoh_config=args.zenoh_config, prefix=args.prefix)
+
+
+# --- QoS, chosen once --------------------------------------------------------
+
+def command_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """Commands and halts: reliable, blocking rather than dropped, express, above the streams."""
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                     priority=zenoh.Priority.INTERACTIVE_HIGH, express=True,
+                                     reliability=zenoh.Reliability.RELIABLE)
+
+
+def event_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """Events: every one matters to its sender (accept, reject, arrival): reliable and blocking."""
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                     priority=zenoh.Priority.INTERACTIVE_LOW, express=True,
+                                     reliability=zenoh.Reliability.RELIABLE)
+
+
+def stream_publisher(session: zenoh.Session, key: str, realtime: bool = False) -> zenoh.Publisher:
+    """Vision, state, truth: only the newest matters, so stale samples may drop."""
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP,
+                                     priority=zenoh.Priority.REAL_TIME if realtime else zenoh.Priority.DATA,
+                                     express=realtime)
