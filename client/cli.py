@@ -1,9 +1,10 @@
 """The ``racbot`` command.
 
-``racbot scenario NAME [--seed N] [--plot FILE.png] [--json]`` runs one of
-the paper's experiments in lockstep simulation; ``racbot scenario --list``
-lists them.  Progress goes to stderr, ``--json`` prints one JSON object of
-metrics on stdout.
+- ``racbot scenario NAME [--seed N] [--plot FILE.png] [--json]`` runs one of
+  the paper's experiments in lockstep simulation (``--list`` lists them);
+  progress goes to stderr, ``--json`` prints one JSON object on stdout.
+- ``racbot field``, ``racbot robot``, ``racbot send``, ``racbot router``: the
+  networked system (see protocol.md and README.md).
 """
 
 from __future__ import annotations
@@ -60,9 +61,39 @@ def _scenario(args: argparse.Namespace) -> int:
     return 0 if result.passed else 1
 
 
+def _robot(args: argparse.Namespace) -> int:
+    from racbot.server.node import main as robot_main
+    return robot_main(args)
+
+
+def _router(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from racbot.client.net import net_from_args, open_session
+    net = net_from_args(args, listen_default=True, mode="router")
+    session = open_session(net)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    print(f"router: listening on {', '.join(net.listen) or '(config file)'}", file=sys.stderr, flush=True)
+    stop.wait()
+    session.close()
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from racbot.client.net import add_net_args
+    from racbot.server.node import add_robot_args
+
     parser = argparse.ArgumentParser(prog="racbot", description="RACBOT-RT: control for differential-drive soccer robots")
     sub = parser.add_subparsers(dest="command", required=True)
+    rb = sub.add_parser("robot", help="run one robot's real-time control loop")
+    add_robot_args(rb)
+    rb.set_defaults(func=_robot)
+    rt = sub.add_parser("router", help="run a Zenoh router for deployments across machines")
+    add_net_args(rt, listen_default=True)
+    rt.set_defaults(func=_router)
     sc = sub.add_parser("scenario", help="run one of the paper's experiments in lockstep simulation")
     sc.add_argument("name", nargs="?", help="scenario name (see --list)")
     sc.add_argument("--list", action="store_true", help="list the scenarios")

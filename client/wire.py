@@ -36,6 +36,13 @@ MAX_FRAME_BYTES = 16 * 1024
 DEFAULT_TTL_S = 0.5
 MAX_TTL_S = 5.0
 
+# The fields each command may carry (protocol.md's command tables are checked against these).
+COMMAND_FIELDS: dict[str, tuple[str, ...]] = {
+    "setPosition": ("x", "y", "h", "seq", "v_max", "ver"),
+    "setVelocity": ("v", "angle", "seq", "ttl", "ver"),
+    "halt": ("seq", "ver"),
+}
+
 MODES = ("idle", "position", "velocity", "halting", "halted", "fault")
 EVENT_KINDS = ("accepted", "rejected", "arrived", "halted", "timeout", "fault")
 COMMANDS = ("setPosition", "setVelocity", "halt")
@@ -276,7 +283,7 @@ def decode_command(name: str, data: bytes) -> SetPosition | SetVelocity | Halt:
     """A command payload to the controller's command value (``name`` from the key)."""
     obj = unpack(data, MAX_COMMAND_BYTES)
     if name == "setPosition":
-        r = _Reader(obj, "setPosition", ("x", "y", "h", "seq", "v_max", "ver"))
+        r = _Reader(obj, name, COMMAND_FIELDS[name])
         seq = r.integer("seq", required=False)
         v_max = r.number("v_max", required=False)
         if v_max is not None and v_max <= 0:
@@ -284,7 +291,7 @@ def decode_command(name: str, data: bytes) -> SetPosition | SetVelocity | Halt:
         return SetPosition(r.number("x"), r.number("y"), r.number("h", required=False),  # type: ignore[arg-type]
                            v_max_mps=v_max, seq=seq)
     if name == "setVelocity":
-        r = _Reader(obj, "setVelocity", ("v", "angle", "seq", "ttl", "ver"))
+        r = _Reader(obj, name, COMMAND_FIELDS[name])
         seq = r.integer("seq", required=False)
         ttl = r.number("ttl", required=False)
         if ttl is None:
@@ -293,7 +300,7 @@ def decode_command(name: str, data: bytes) -> SetPosition | SetVelocity | Halt:
             raise DecodeError(f"setVelocity: ttl must be in (0, {MAX_TTL_S}] s, got {ttl!r}", seq)
         return SetVelocity(r.number("v"), r.number("angle"), seq=seq, ttl_s=ttl)  # type: ignore[arg-type]
     if name == "halt":
-        r = _Reader(obj, "halt", ("seq", "ver"))
+        r = _Reader(obj, name, COMMAND_FIELDS[name])
         return Halt(seq=r.integer("seq", required=False))
     raise DecodeError(f"unknown command {name!r} (known: {', '.join(COMMANDS)})", _seq_of(obj))
 
@@ -320,6 +327,9 @@ class VisionFrame:
     t_sent: float
     robots: tuple[Detection, ...] = ()
 
+    FIELDS = ("frame", "camera", "t_capture", "t_sent", "robots")
+    DETECTION_FIELDS = ("team", "id", "x", "y", "h", "conf")
+
     def encode(self) -> bytes:
         return pack({"frame": self.frame, "camera": self.camera, "t_capture": self.t_capture,
                      "t_sent": self.t_sent,
@@ -329,7 +339,7 @@ class VisionFrame:
     @staticmethod
     def decode(data: bytes) -> "VisionFrame":
         obj = unpack(data, MAX_FRAME_BYTES)
-        r = _Reader(obj, "vision frame", ("frame", "camera", "t_capture", "t_sent", "robots", "ver"))
+        r = _Reader(obj, "vision frame", VisionFrame.FIELDS + ("ver",))
         robots = obj.get("robots")
         if not isinstance(robots, list):
             raise DecodeError("vision frame: field 'robots' must be a list")
@@ -337,7 +347,7 @@ class VisionFrame:
         for i, item in enumerate(robots):
             if not isinstance(item, dict):
                 raise DecodeError(f"vision frame: robots[{i}] must be a map")
-            d = _Reader(item, f"vision frame robots[{i}]", ("team", "id", "x", "y", "h", "conf"))
+            d = _Reader(item, f"vision frame robots[{i}]", VisionFrame.DETECTION_FIELDS)
             team = d.text("team", TEAMS)
             rid = d.integer("id")
             if not 0 <= rid <= MAX_ROBOT_ID:  # type: ignore[operator]
@@ -375,11 +385,11 @@ class State:
     gating: dict[str, int] = field(default_factory=dict)
     loop: dict[str, float] = field(default_factory=dict)
 
-    _FIELDS = ("t", "team", "id", "mode", "pose", "vel", "target", "localized", "cov", "ref", "error",
-               "vel_desired", "torque", "theta_v", "theta_w", "arrived", "vision_age", "gating", "loop")
+    FIELDS = ("t", "team", "id", "mode", "pose", "vel", "target", "localized", "cov", "ref", "error",
+              "vel_desired", "torque", "theta_v", "theta_w", "arrived", "vision_age", "gating", "loop")
 
     def encode(self) -> bytes:
-        return pack({name: getattr(self, name) for name in self._FIELDS})
+        return pack({name: getattr(self, name) for name in self.FIELDS})
 
     @staticmethod
     def decode(data: bytes) -> "State":
@@ -387,7 +397,7 @@ class State:
         missing = [k for k in ("t", "team", "id", "mode", "pose", "vel", "target") if k not in obj]
         if missing:
             raise DecodeError(f"state: missing field {missing[0]!r}")
-        values = {k: obj[k] for k in State._FIELDS if k in obj}
+        values = {k: obj[k] for k in State.FIELDS if k in obj}
         for name in ("pose", "vel", "cov", "ref", "error", "vel_desired", "torque", "theta_v", "theta_w"):
             if name in values:
                 values[name] = tuple(values[name])
@@ -405,6 +415,8 @@ class Event:
     seq: int | None
     reason: str
     command: str | None = None
+
+    FIELDS = ("t", "kind", "seq", "reason", "command")
 
     def encode(self) -> bytes:
         return pack({"t": self.t, "kind": self.kind, "seq": self.seq, "reason": self.reason,
@@ -507,15 +519,15 @@ class Disturb:
     anchor: tuple[float, float] = (0.0, 0.0)
     ratio: float = 0.5
 
-    _FIELDS = ("kind", "team", "id", "side", "duration", "ix", "iy", "force", "anchor", "ratio")
+    FIELDS = ("kind", "team", "id", "side", "duration", "ix", "iy", "force", "anchor", "ratio")
 
     def encode(self) -> bytes:
-        return pack({name: (list(v) if isinstance(v := getattr(self, name), tuple) else v) for name in self._FIELDS})
+        return pack({name: (list(v) if isinstance(v := getattr(self, name), tuple) else v) for name in self.FIELDS})
 
     @staticmethod
     def decode(data: bytes) -> "Disturb":
         obj = unpack(data, MAX_COMMAND_BYTES)
-        r = _Reader(obj, "disturb", Disturb._FIELDS + ("ver",))
+        r = _Reader(obj, "disturb", Disturb.FIELDS + ("ver",))
         values: dict[str, Any] = {"kind": r.text("kind", DISTURBANCES), "team": r.text("team", TEAMS),
                                   "id": r.integer("id")}
         if "side" in obj:

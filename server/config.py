@@ -315,3 +315,33 @@ def load_config(path: str | Path) -> ControllerConfig:
 def default_config() -> ControllerConfig:
     """The robot shipped with RACBOT-RT (robots/default.toml)."""
     return load_config(DEFAULT_CONFIG_PATH)
+
+
+# Sections that can change while the robot runs; the others shape the body
+# model and the filter, which are built once (restart the robot to change them).
+RUNTIME_SECTIONS = ("limits", "kinematic", "adaptive", "tolerance", "field")
+
+
+def flatten(cfg: ControllerConfig) -> dict[str, float | int | bool]:
+    """Every value as ``"section.key": value`` (what the config queryable returns)."""
+    out: dict[str, float | int | bool] = {"control_rate_hz": cfg.control_rate_hz}
+    for name in _SECTIONS:
+        section = getattr(cfg, name)
+        for f in fields(section):
+            out[f"{name}.{f.name}"] = getattr(section, f.name)
+    return out
+
+
+def with_changes(cfg: ControllerConfig, changes: Mapping[str, Any],
+                 allowed_sections: tuple[str, ...] = RUNTIME_SECTIONS) -> ControllerConfig:
+    """A validated copy with ``{"section.key": value}`` changes, or ConfigError naming the problem."""
+    grouped: dict[str, dict[str, Any]] = {}
+    for key, value in changes.items():
+        section, _, name = key.partition(".")
+        if section not in _SECTIONS or not name:
+            raise ConfigError(f"unknown config key {key!r} (use 'section.key', sections: {', '.join(_SECTIONS)})")
+        if section not in allowed_sections:
+            raise ConfigError(f"{key} cannot change while the robot runs (runtime sections: "
+                              f"{', '.join(allowed_sections)}); restart the robot with a new config file")
+        grouped.setdefault(section, {})[name] = value
+    return cfg.replace(**grouped)

@@ -160,10 +160,27 @@ class Controller:
         self._held = False
         self._velocity_expires_s: float | None = None
         self._timed_out = False
+        self._active_seq: int | None = None  # seq of the command being carried out, on its later events
         self._encoder_fault_mps = _ENCODER_FAULT_FACTOR * config.limits.v_max_mps
         if initial_pose is not None:
             self.planner.hold(now_s, initial_pose)
             self._held = True
+
+    def reconfigure(self, config: ControllerConfig) -> None:
+        """Adopt new limits, gains and tolerances between ticks (see ``config.RUNTIME_SECTIONS``).
+
+        The body model and the estimator keep the values they were built
+        with; the adaptive parameters keep what they have learnt.
+        """
+        if config.robot != self.config.robot or config.estimator != self.config.estimator:
+            raise ValueError("robot and estimator parameters cannot change while running")
+        self.config = config
+        self.planner.limits = config.limits
+        self.terminal.gains = config.kinematic
+        for channel, angular in ((self.channel_v, False), (self.channel_w, True)):
+            channel.params = _channel_params(config, angular)
+            channel.adapt = config.adaptive.enabled
+        self._encoder_fault_mps = _ENCODER_FAULT_FACTOR * config.limits.v_max_mps
 
     # -- commands -----------------------------------------------------------
 
@@ -198,6 +215,7 @@ class Controller:
         if reason is not None:
             return Event(now_s, "rejected", command.seq, reason)
         self.mode = TRANSITIONS[(self._mode_for_commands(), name)]
+        self._active_seq = command.seq
         if isinstance(command, SetPosition):
             self.planner.set_position(now_s, pose, command.x, command.y, command.h, command.v_max_mps)
             target = self.planner.target
@@ -264,13 +282,13 @@ class Controller:
             self.mode = Mode.HALTING
             self._timed_out = True
             self.planner.halt(now_s)
-            events.append(Event(now_s, "timeout", None, "setVelocity not renewed within its ttl: braking"))
+            events.append(Event(now_s, "timeout", self._active_seq, "setVelocity not renewed within its ttl: braking"))
         if self.mode is Mode.VELOCITY:
             self.planner.limit_lead(pose, _VELOCITY_LEAD_MAX_M)
         ref = self.planner.sample(now_s) if self._held else None
         if self.mode is Mode.HALTING and self.planner.finished(now_s):
             self.mode = Mode.HALTED
-            events.append(Event(now_s, "halted", None, "robot stopped and holds its pose"))
+            events.append(Event(now_s, "halted", self._active_seq, "robot stopped and holds its pose"))
 
         if ref is None or self.mode in (Mode.IDLE, Mode.FAULT):
             return self._idle_result(now_s, pose, ref, v_meas, w_meas, events)
@@ -292,7 +310,7 @@ class Controller:
                 self._settled_since_s = now_s
             elif now_s - self._settled_since_s >= _ARRIVAL_DWELL_S:
                 self._arrived = True
-                events.append(Event(now_s, "arrived", None, "within tolerance of the target and settled"))
+                events.append(Event(now_s, "arrived", self._active_seq, "within tolerance of the target and settled"))
 
         lim = cfg.limits
         v_cap, w_cap = _FEEDBACK_HEADROOM * lim.v_max_mps, _FEEDBACK_HEADROOM * lim.w_max_radps

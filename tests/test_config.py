@@ -51,3 +51,18 @@ def test_replace_validates_too():
     assert cfg.replace(limits={"v_max_mps": 1.0}).limits.v_max_mps == 1.0
     with pytest.raises(ConfigError):
         cfg.replace(limits={"v_max_mps": 0.0})
+
+
+def test_flat_view_and_runtime_changes():
+    from racbot.server.config import flatten, with_changes
+    cfg = default_config()
+    flat = flatten(cfg)
+    assert flat["robot.mass_kg"] == cfg.robot.mass_kg and flat["limits.v_max_mps"] == cfg.limits.v_max_mps
+    changed = with_changes(cfg, {"kinematic.k_x_ps": 4.0, "limits.v_max_mps": 1.5})
+    assert changed.kinematic.k_x_ps == 4.0 and changed.limits.v_max_mps == 1.5
+    with pytest.raises(ConfigError, match="cannot change while the robot runs"):
+        with_changes(cfg, {"robot.mass_kg": 3.0})
+    with pytest.raises(ConfigError, match="unknown config key"):
+        with_changes(cfg, {"kinematics.k_x_ps": 3.0})
+    with pytest.raises(ConfigError, match="must be > 0"):
+        with_changes(cfg, {"limits.v_max_mps": -1.0})

@@ -1,0 +1,113 @@
+"""The real-time loop: owns the clock, calls a tick at a fixed rate, measures itself.
+
+Scheduling uses absolute deadlines on the monotonic clock (``next += period``),
+so lateness never accumulates; a tick that starts more than one period late
+is an overrun: it is counted and the schedule restarts from now instead of
+bursting to catch up.  Between deadlines the loop sleeps on a
+``threading.Event``: a Zenoh callback that hands the loop a command sets it,
+and the loop runs an extra tick at once (``early=True``) instead of waiting up
+to a period, then goes back to its schedule.
+
+Statistics (``LoopStats``): lateness of each scheduled tick after its
+deadline (p50, p99, max over a sliding window, in seconds), the tick's own
+duration, overruns and early ticks.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+_WINDOW = 2000  # ticks kept for the percentiles (4 s at 500 Hz)
+
+
+@dataclass(frozen=True, slots=True)
+class LoopStats:
+    rate_hz: float
+    ticks: int
+    early_ticks: int
+    overruns: int
+    lateness_p50_s: float
+    lateness_p99_s: float
+    lateness_max_s: float
+    tick_p50_s: float
+    tick_p99_s: float
+
+    def as_dict(self) -> dict[str, float]:
+        return {"rate_hz": self.rate_hz, "ticks": self.ticks, "early_ticks": self.early_ticks,
+                "overruns": self.overruns, "lateness_p50": self.lateness_p50_s,
+                "lateness_p99": self.lateness_p99_s, "lateness_max": self.lateness_max_s,
+                "tick_p50": self.tick_p50_s, "tick_p99": self.tick_p99_s}
+
+
+class RealTimeLoop:
+    """Calls ``tick(early)`` at ``rate_hz`` until ``stop`` is set."""
+
+    def __init__(self, rate_hz: float, tick: Callable[[bool], None], wake: threading.Event | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        if not rate_hz > 0:
+            raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
+        self.rate_hz = rate_hz
+        self.period_s = 1.0 / rate_hz
+        self._tick = tick
+        self.wake = wake or threading.Event()
+        self._clock = clock
+        self._lateness: deque[float] = deque(maxlen=_WINDOW)
+        self._durations: deque[float] = deque(maxlen=_WINDOW)
+        self._ticks = self._early = self._overruns = 0
+
+    def run(self, stop: threading.Event) -> None:
+        clock, period, wake = self._clock, self.period_s, self.wake
+        deadline = clock()
+        while not stop.is_set():
+            deadline += period
+            while True:
+                remaining = deadline - clock()
+                if remaining <= 0:
+                    break
+                if wake.wait(remaining):
+                    wake.clear()
+                    if stop.is_set():
+                        return
+                    self._early += 1
+                    self._timed(True)
+            start = clock()
+            late = start - deadline
+            self._lateness.append(late)
+            if late > period:
+                self._overruns += 1
+                deadline = start
+            self._timed(False)
+
+    def _timed(self, early: bool) -> None:
+        t0 = self._clock()
+        self._tick(early)
+        self._durations.append(self._clock() - t0)
+        self._ticks += 1
+
+    def stats(self) -> LoopStats:
+        late = np.fromiter(self._lateness, float) if self._lateness else np.zeros(1)
+        dur = np.fromiter(self._durations, float) if self._durations else np.zeros(1)
+        return LoopStats(self.rate_hz, self._ticks, self._early, self._overruns,
+                         float(np.percentile(late, 50)), float(np.percentile(late, 99)), float(late.max()),
+                         float(np.percentile(dur, 50)), float(np.percentile(dur, 99)))
+
+
+def bare_sleep_lateness(rate_hz: float, seconds: float) -> list[float]:
+    """The floor: a bare ``time.sleep`` loop at ``rate_hz``, its lateness after each deadline (s)."""
+    period = 1.0 / rate_hz
+    out = []
+    deadline = time.monotonic()
+    end = deadline + seconds
+    while deadline < end:
+        deadline += period
+        remaining = deadline - time.monotonic()
+        if remaining > 0:
+            time.sleep(remaining)
+        out.append(time.monotonic() - deadline)
+    return out

@@ -1,0 +1,180 @@
+"""protocol.md against client/wire.py and the controller, golden bytes, round trips, rejections."""
+
+import math
+import re
+from pathlib import Path
+
+import msgpack
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from racbot.client import wire
+from racbot.server.commands import Halt, SetPosition, SetVelocity
+from racbot.server.controller import TRANSITIONS
+
+DOC = (Path(__file__).resolve().parent.parent / "protocol.md").read_text(encoding="utf-8")
+
+
+def _section(title: str) -> str:
+    start = DOC.index(title)
+    nxt = DOC.find("\n#", start + len(title))
+    return DOC[start: nxt if nxt >= 0 else len(DOC)]
+
+
+def _table_rows(text: str) -> list[list[str]]:
+    rows = []
+    for line in text.splitlines():
+        if line.startswith("|") and not re.match(r"^\|[-| ]+\|$", line):
+            rows.append([c.strip() for c in line.strip("|").split("|")])
+    return rows[1:]  # without the header
+
+
+def test_key_table_matches_the_code():
+    doc_keys = [row[0].strip("`") for row in _table_rows(_section("## Keys"))]
+    code_keys = [key for key, _, _ in wire.KEY_TABLE]
+    assert doc_keys == code_keys
+    # And the templates are what Keys builds.
+    k = wire.Keys("racbot")
+    built = {
+        k.vision(0), k.command("blue", 3, "setPosition"), k.command("blue", 3, "setVelocity"),
+        k.command("blue", 3, "halt"), k.team_halt("blue"), k.all_halt(), k.state("blue", 3),
+        k.event("blue", 3), k.alive("blue", 3), k.config("blue", 3), k.sim_torque("blue", 3),
+        k.sim_encoder("blue", 3), k.sim_truth("blue", 3), k.sim_disturb(), k.sim_alive(),
+    }
+    templated = {t.format(prefix="racbot").replace("<team>", "blue").replace("<id>", "3").replace("<camera>", "0")
+                 for t in code_keys}
+    assert built == templated
+
+
+@pytest.mark.parametrize("name", list(wire.COMMAND_FIELDS))
+def test_command_field_tables_match_the_decoder(name):
+    rows = _table_rows(_section(f"### {name}"))
+    assert tuple(row[0].strip("`") for row in rows) == wire.COMMAND_FIELDS[name]
+
+
+def test_state_and_event_fields_are_documented():
+    state_doc = " ".join(row[0] for row in _table_rows(_section("### State")))
+    for name in wire.State.FIELDS:
+        assert f"`{name}`" in state_doc, name
+    event_doc = [row[0].strip("`") for row in _table_rows(_section("### Event ("))]
+    assert tuple(event_doc) == wire.Event.FIELDS
+    for kind in wire.EVENT_KINDS:
+        assert kind in _section("### Event (")
+    vision_doc = [row[0].strip("`") for row in _table_rows(_section("### VisionFrame"))]
+    assert tuple(vision_doc) == wire.VisionFrame.FIELDS
+
+
+def test_state_machine_table_is_the_controllers():
+    rows = _table_rows(_section("## Command state machine"))
+    doc = {(mode, cmd): nxt for mode, cmd, nxt in rows}
+    code = {(m.value, c): n.value for (m, c), n in TRANSITIONS.items()}
+    assert doc == code
+
+
+def test_limits_in_the_document_are_the_codes():
+    limits = _section("## Limits and versions")
+    assert f"**{wire.MAX_COMMAND_BYTES} bytes**" in limits
+    assert f"**{wire.MAX_FRAME_BYTES} bytes**" in limits
+    assert f"setVelocity `ttl` {wire.DEFAULT_TTL_S} s by default, at most {wire.MAX_TTL_S} s" in limits
+
+
+def _hex_blocks() -> list[bytes]:
+    section = _section("## Worked examples")
+    return [bytes.fromhex(block) for block in re.findall(r"```\n([0-9a-f ]+)\n```", section)]
+
+
+def test_worked_examples_decode_to_what_they_say():
+    pos, vel, halt, event = _hex_blocks()
+    assert wire.decode_command("setPosition", pos) == SetPosition(1.0, -0.5, 1.5, seq=7)
+    assert wire.decode_command("setVelocity", vel) == SetVelocity(0.3, 1.3, seq=8, ttl_s=0.5)
+    assert wire.decode_command("halt", halt) == Halt(seq=9)
+    ev = wire.Event.decode(event)
+    assert (ev.kind, ev.seq, ev.reason, ev.command) == ("rejected", 7, "setPosition: missing field 'y'", "setPosition")
+    # And the encoder produces exactly those bytes (golden vectors).
+    assert wire.encode_set_position(1.0, -0.5, 1.5, seq=7) == pos
+    assert wire.encode_set_velocity(0.3, 1.3, seq=8, ttl=0.5) == vel
+    assert wire.encode_halt(seq=9) == halt
+
+
+finite = st.floats(-10, 10, allow_nan=False)
+
+
+@given(finite, finite, st.one_of(st.none(), st.floats(-3.1, 3.1)), st.one_of(st.none(), st.integers(0, 2**31)))
+def test_set_position_round_trips(x, y, h, seq):
+    assert wire.decode_command("setPosition", wire.encode_set_position(x, y, h, seq)) == SetPosition(x, y, h, seq=seq)
+
+
+@given(finite, finite, st.floats(0.01, 5.0))
+def test_set_velocity_round_trips(v, angle, ttl):
+    assert wire.decode_command("setVelocity", wire.encode_set_velocity(v, angle, 3, ttl)) == \
+        SetVelocity(v, angle, seq=3, ttl_s=ttl)
+
+
+def test_set_velocity_ttl_defaults():
+    assert wire.decode_command("setVelocity", wire.encode_set_velocity(0.3, 0.0)).ttl_s == wire.DEFAULT_TTL_S
+
+
+@given(st.lists(st.tuples(st.sampled_from(wire.TEAMS), st.integers(0, 15), finite, finite, finite), max_size=32))
+def test_vision_frames_round_trip(robots):
+    frame = wire.VisionFrame(12, 1, 1797000000.5, 1797000000.54,
+                             tuple(wire.Detection(t, i, x, y, h, 0.9) for t, i, x, y, h in robots))
+    assert wire.VisionFrame.decode(frame.encode()) == frame
+
+
+def test_state_event_torque_encoder_truth_disturb_round_trip():
+    state = wire.State(1.0, "blue", 2, "position", (1.0, 2.0, 0.5), (0.1, 0.2), (0.0, 0.0, 1.0),
+                       gating={"applied": 3}, loop={"lateness_p99": 0.001})
+    assert wire.State.decode(state.encode()) == state
+    event = wire.Event(2.0, "arrived", 5, "within tolerance", None)
+    assert wire.Event.decode(event.encode()) == event
+    assert wire.Torque.decode(wire.Torque(1.0, 0.1, -0.2).encode()) == wire.Torque(1.0, 0.1, -0.2)
+    assert wire.Encoder.decode(wire.Encoder(1.0, 12, -40).encode()) == wire.Encoder(1.0, 12, -40)
+    truth = wire.Truth(1.0, "yellow", 1, (0.5, 0.5, 3.0), (0.0, 1.0))
+    assert wire.Truth.decode(truth.encode()) == truth
+    d = wire.Disturb("drag", "blue", 1, force=1.5, anchor=(-3.0, 2.0), duration=4.0)
+    assert wire.Disturb.decode(d.encode()) == d
+
+
+BAD = [
+    (b"\xc1\x00", "not valid MessagePack"),
+    (msgpack.packb([1, 2]), "must be a MessagePack map"),
+    (msgpack.packb({"x": 1.0, "seq": 4}), "missing field 'y'"),
+    (msgpack.packb({"x": 1.0, "y": 1.0, "z": 0.0, "seq": 4}), "unknown field 'z'"),
+    (msgpack.packb({"x": "one", "y": 1.0, "seq": 4}), "must be a number"),
+    (msgpack.packb({"x": math.nan, "y": 1.0, "seq": 4}), "must be finite"),
+    (msgpack.packb({"x": math.inf, "y": 1.0, "seq": 4}), "must be finite"),
+    (msgpack.packb({"x": 1.0, "y": 1.0, "ver": 2, "seq": 4}), "unsupported protocol version 2"),
+    (msgpack.packb({"x": 1.0, "y": 1.0, "seq": 4, "pad": "a" * 2000}), "exceeds the 1024-byte limit"),
+]
+
+
+@pytest.mark.parametrize("payload, fragment", BAD)
+def test_bad_commands_raise_a_readable_reason_with_the_seq(payload, fragment):
+    with pytest.raises(wire.DecodeError) as info:
+        wire.decode_command("setPosition", payload)
+    assert fragment in info.value.reason
+    readable = isinstance(_try_unpack(payload), dict) and len(payload) <= wire.MAX_COMMAND_BYTES
+    assert info.value.seq == (4 if readable else None)
+
+
+def _try_unpack(payload: bytes) -> object:
+    try:
+        return msgpack.unpackb(payload)
+    except Exception:
+        return None
+
+
+def test_every_documented_rejection_reason_matches_the_code():
+    table = _section("## Rejections")
+    for _, fragment in BAD:
+        assert fragment in table, fragment
+
+
+@given(st.binary(max_size=64))
+def test_random_bytes_never_crash_the_decoder(data):
+    for name in wire.COMMANDS:
+        try:
+            wire.decode_command(name, data)
+        except wire.DecodeError:
+            pass
