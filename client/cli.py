@@ -66,6 +66,11 @@ def _robot(args: argparse.Namespace) -> int:
     return robot_main(args)
 
 
+def _field(args: argparse.Namespace) -> int:
+    from racbot.sim.field import main as field_main
+    return field_main(args)
+
+
 def _router(args: argparse.Namespace) -> int:
     import signal
     import threading
@@ -85,12 +90,18 @@ def _router(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from racbot.client.net import add_net_args
     from racbot.server.node import add_robot_args
+    from racbot.client.send import add_send_args
+    from racbot.sim.field import add_field_args
 
     parser = argparse.ArgumentParser(prog="racbot", description="RACBOT-RT: control for differential-drive soccer robots")
     sub = parser.add_subparsers(dest="command", required=True)
+    fd = sub.add_parser("field", help="run the simulated field: robots' physics, drives and the camera")
+    add_field_args(fd)
+    fd.set_defaults(func=_field)
     rb = sub.add_parser("robot", help="run one robot's real-time control loop")
     add_robot_args(rb)
     rb.set_defaults(func=_robot)
+    add_send_args(sub)
     rt = sub.add_parser("router", help="run a Zenoh router for deployments across machines")
     add_net_args(rt, listen_default=True)
     rt.set_defaults(func=_router)

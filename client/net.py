@@ -1,9 +1,11 @@
 """Opening Zenoh sessions the RACBOT-RT way: loopback by default, nothing else unless asked.
 
 Defaults: multicast scouting off, shared memory off (no ``/dev/shm`` files
-left behind), the field listening on ``tcp/127.0.0.1:7447`` and every other
-process connecting there.  ``--connect``, ``--listen``, ``--zenoh-config``
-and ``--prefix`` change that wherever a process joins the network.
+left behind), the field listening on ``tcp/127.0.0.1:7447`` as a Zenoh
+router and every other process connecting there as a Zenoh client (clients
+listen on nothing).  ``--connect``, ``--listen``, ``--zenoh-config``,
+``--prefix`` and ``--mode`` change that wherever a process joins the network;
+a process given ``--listen`` without ``--connect`` becomes a router.
 QoS is chosen here, once, for each kind of traffic (see protocol.md).
 """
 
@@ -24,7 +26,7 @@ class NetConfig:
 
     connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
     listen: tuple[str, ...] = ()
-    mode: str = "peer"
+    mode: str = "client"
     zenoh_config: str | None = None
     prefix: str = "racbot"
     extra: dict[str, str] = field(default_factory=dict)
@@ -37,8 +39,12 @@ class NetConfig:
         conf.insert_json5("mode", json.dumps(self.mode))
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
-        if self.listen:
-            conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        listen = self.listen
+        if not listen and not self.zenoh_config and self.mode != "client":
+            # Zenoh's own default for peers and routers is every interface: stay on loopback.
+            listen = ("tcp/127.0.0.1:0",)
+        if listen:
+            conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
         for key, value in self.extra.items():
             conf.insert_json5(key, value)
         return conf
@@ -58,9 +64,11 @@ def add_net_args(parser: argparse.ArgumentParser, listen_default: bool = False) 
                    help=f"Zenoh endpoint to listen on" + (f" (default {DEFAULT_ENDPOINT})" if listen_default else ""))
     g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file (replaces the loopback defaults)")
     g.add_argument("--prefix", default="racbot", help="key prefix, to run several fields on one network (default racbot)")
+    g.add_argument("--mode", choices=("client", "peer", "router"),
+                   help="Zenoh mode (default: router when only listening, else client)")
 
 
-def net_from_args(args: argparse.Namespace, listen_default: bool = False, mode: str = "peer") -> NetConfig:
+def net_from_args(args: argparse.Namespace, listen_default: bool = False, mode: str | None = None) -> NetConfig:
     """``listen_default``: the process listens on the default endpoint (the field) instead of connecting."""
     connect = tuple(args.connect or ())
     listen = tuple(args.listen or ())
@@ -69,7 +77,9 @@ def net_from_args(args: argparse.Namespace, listen_default: bool = False, mode: 
             listen = (DEFAULT_ENDPOINT,)
         else:
             connect = (DEFAULT_ENDPOINT,)
-    return NetConfig(connect=connect, listen=listen, mode=mode, zenoh_config=args.zenoh_config, prefix=args.prefix)
+    chosen = getattr(args, "mode", None) or mode or ("router" if listen and not connect else
+                                                     "peer" if listen else "client")
+    return NetConfig(connect=connect, listen=listen, mode=chosen, zenoh_config=args.zenoh_config, prefix=args.prefix)
 
 
 # --- QoS, chosen once --------------------------------------------------------

@@ -72,7 +72,7 @@ _VELOCITY_LEAD_MAX_M = 0.05
 _ENCODER_FAULT_FACTOR = 5.0
 # Encoder window for the wheel-speed estimate (ticks).
 _SPEED_WINDOW = 4
-# Time constant of the desired-velocity differentiator (s).
+# Time constant of the differentiator of the feedback correction (s).
 _RATE_FILTER_S = 0.015
 # How long a robot must stay within tolerance, still, before it has arrived (s).
 _ARRIVAL_DWELL_S = 0.1
@@ -155,8 +155,8 @@ class Controller:
         self._arrived = False
         self._settled_since_s: float | None = None
         self._path_end_s: float | None = None
-        self._desired = (0.0, 0.0)
-        self._desired_rate = (0.0, 0.0)
+        self._correction = (0.0, 0.0)       # (v_d − v_r, ω_d − ω_r) of the last tick
+        self._correction_rate = (0.0, 0.0)  # its low-passed derivative
         self._held = False
         self._velocity_expires_s: float | None = None
         self._timed_out = False
@@ -316,7 +316,7 @@ class Controller:
         v_cap, w_cap = _FEEDBACK_HEADROOM * lim.v_max_mps, _FEEDBACK_HEADROOM * lim.w_max_radps
         v_d = min(max(v_d, -v_cap), v_cap)
         w_d = min(max(w_d, -w_cap), w_cap)
-        vd_rate, wd_rate = self._rates(v_d, w_d, dt)
+        vd_rate, wd_rate = self._rates(v_d, w_d, ref, dt)
 
         force = self.channel_v.output(v_meas, v_d, vd_rate)
         moment = self.channel_w.output(w_meas, w_d, wd_rate)
@@ -343,19 +343,23 @@ class Controller:
         vr = (r1 - r0) * mpc / span
         return (vl + vr) / 2, (vr - vl) / self.config.robot.wheel_base_m
 
-    def _rates(self, v_d: float, w_d: float, dt: float) -> tuple[float, float]:
-        """Low-passed derivatives of the desired velocities, bounded by the robot's ability."""
+    def _rates(self, v_d: float, w_d: float, ref: Reference, dt: float) -> tuple[float, float]:
+        """Rates of the desired velocities: the reference's own acceleration, fed forward
+        exactly, plus a low-passed derivative of the feedback correction on top of it,
+        bounded by what the robot can do."""
+        cv, cw = v_d - ref.v, w_d - ref.w
         k = dt / (_RATE_FILTER_S + dt)
-        pv, pw = self._desired
-        rv, rw = self._desired_rate
-        rv += k * ((v_d - pv) / dt - rv)
-        rw += k * ((w_d - pw) / dt - rw)
+        pv, pw = self._correction
+        rv, rw = self._correction_rate
+        rv += k * ((cv - pv) / dt - rv)
+        rw += k * ((cw - pw) / dt - rw)
+        self._correction, self._correction_rate = (cv, cw), (rv, rw)
         lim = self.config.limits
         a_cap = 2 * max(lim.a_max_mps2, lim.d_max_mps2)
-        rv = min(max(rv, -a_cap), a_cap)
-        rw = min(max(rw, -2 * lim.alpha_max_radps2), 2 * lim.alpha_max_radps2)
-        self._desired, self._desired_rate = (v_d, w_d), (rv, rw)
-        return rv, rw
+        w_cap = 2 * lim.alpha_max_radps2
+        total_v = min(max(ref.a + rv, -a_cap), a_cap)
+        total_w = min(max(ref.alpha + rw, -w_cap), w_cap)
+        return total_v, total_w
 
     def _is_arrived(self, pose: Pose, v_meas: float, w_meas: float) -> bool:
         """Inside the tolerance, still, and the terminal regulator holding."""
@@ -371,7 +375,7 @@ class Controller:
 
     def _idle_result(self, now_s: float, pose: Pose, ref: Reference | None, v: float, w: float,
                      events: list[Event]) -> TickResult:
-        self._desired, self._desired_rate = (0.0, 0.0), (0.0, 0.0)
+        self._correction, self._correction_rate = (0.0, 0.0), (0.0, 0.0)
         if ref is None:
             ref = Reference(pose.x, pose.y, pose.h, 0.0, 0.0, 0.0, 0.0)
         snap = self._snapshot(now_s, pose, ref, Pose(0.0, 0.0, 0.0), v, w, 0.0, 0.0, 0.0, 0.0, 1.0, False)

@@ -64,6 +64,8 @@ class RobotNode:
         self._lock = threading.Lock()
         self.dropped_commands = 0
         self.rejected = 0
+        self.bad_frames = 0
+        self._vision_latency: deque[float] = deque(maxlen=600)
         self.last_snapshot: Snapshot | None = None
         self.stop = threading.Event()
 
@@ -133,17 +135,20 @@ class RobotNode:
                 rejections.append(wire.Event(now_s, "rejected", exc.seq, exc.reason, name))
         return commands, rejections
 
-    def _vision_poses(self) -> list[VisionPose]:
-        poses = []
+    def _vision_poses(self) -> tuple[list[VisionPose], list[float]]:
+        """This robot's detections in the waiting frames, and the frames' send times."""
+        poses, sent = [], []
         while self._vision:
             try:
                 frame = wire.VisionFrame.decode(self._vision.popleft())
             except wire.DecodeError:
+                self.bad_frames += 1
                 continue
             for d in frame.robots:
                 if d.team == self.team and d.id == self.id:
                     poses.append(VisionPose(frame.t_capture, d.x, d.y, d.h))
-        return poses
+                    sent.append(frame.t_sent)
+        return poses, sent
 
     def _tick(self, early: bool) -> None:
         now = time.time()
@@ -158,9 +163,13 @@ class RobotNode:
             self._waiting = commands
             return
         self._waiting = []
-        vision = self._vision_poses() + self.drive.vision(now)
+        vision, sent = self._vision_poses()
+        vision += self.drive.vision(now)
         result = self.controller.tick(now, counts, vision, commands)
         self.drive.write(now, result.torque_left_nm, result.torque_right_nm)
+        if sent:  # vision-to-estimate: frame sent -> estimate updated and torques out (same host clock)
+            done = time.time()
+            self._vision_latency.extend(done - t for t in sent)
         self.last_snapshot = result.snapshot
         self._publish_events(result, commands)
         if not early:
@@ -186,6 +195,11 @@ class RobotNode:
         target = None if snap.target is None else (snap.target.x, snap.target.y, snap.target.h)
         loop = self.loop.stats().as_dict()
         loop["dropped_commands"] = self.dropped_commands
+        loop["bad_frames"] = self.bad_frames
+        if self._vision_latency:
+            lat = sorted(self._vision_latency)
+            loop["vision_to_estimate_p50"] = lat[len(lat) // 2]
+            loop["vision_to_estimate_p99"] = lat[min(len(lat) - 1, int(0.99 * len(lat)))]
         return wire.State(
             t=snap.t_s, team=self.team, id=self.id, mode=snap.mode.value,
             pose=(snap.pose.x, snap.pose.y, snap.pose.h), vel=(snap.v_mps, snap.w_radps), target=target,

@@ -1,0 +1,298 @@
+"""Real processes on 127.0.0.1: `racbot field` and three `racbot robot`, driven two ways.
+
+- through the client library (``racbot.client.Field``), and
+- through raw Zenoh + msgpack written from protocol.md alone (no import of
+  ``racbot.client.wire``): keys and payloads spelled out as the document does.
+
+Positions are checked in the field's ground truth (``sim/<team>/<id>/truth``).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import msgpack
+import pytest
+import zenoh
+
+from harness import TIMEOUT_S, Network
+from racbot.client import Field
+
+ROBOTS = [("blue", 0), ("blue", 1), ("yellow", 0)]
+
+
+class Watch:
+    """Raw Zenoh subscriber to truth, events and states, with waits on conditions."""
+
+    def __init__(self, endpoint: str) -> None:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("transport/shared_memory/enabled", "false")
+        conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
+        self.session = zenoh.open(conf)
+        self.cond = threading.Condition()
+        self.truth: dict[str, dict] = {}
+        self.states: dict[str, dict] = {}
+        self.events: list[tuple[str, dict]] = []
+        self.alive: dict[str, bool] = {}
+        s = self.session
+        self._subs = [
+            s.declare_subscriber("racbot/sim/*/*/truth", self._on("truth")),
+            s.declare_subscriber("racbot/robot/*/*/state", self._on("states")),
+            s.declare_subscriber("racbot/robot/*/*/event", self._on_event),
+            s.liveliness().declare_subscriber("racbot/robot/*/*/alive", self._on_alive, history=True),
+        ]
+        self._pubs: dict[str, zenoh.Publisher] = {}
+
+    def _on(self, table: str):
+        def cb(sample: zenoh.Sample) -> None:
+            robot = "/".join(str(sample.key_expr).split("/")[2:4])
+            with self.cond:
+                getattr(self, table)[robot] = msgpack.unpackb(sample.payload.to_bytes())
+                self.cond.notify_all()
+        return cb
+
+    def _on_event(self, sample: zenoh.Sample) -> None:
+        robot = "/".join(str(sample.key_expr).split("/")[2:4])
+        with self.cond:
+            self.events.append((robot, msgpack.unpackb(sample.payload.to_bytes())))
+            self.cond.notify_all()
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        robot = "/".join(str(sample.key_expr).split("/")[2:4])
+        with self.cond:
+            self.alive[robot] = sample.kind == zenoh.SampleKind.PUT
+            self.cond.notify_all()
+
+    def wait(self, predicate, timeout: float = TIMEOUT_S, what: str = "condition"):
+        with self.cond:
+            if not self.cond.wait_for(predicate, timeout):
+                raise AssertionError(f"timed out waiting for {what}")
+
+    def event(self, robot: str, kind: str, seq=None, since: int = 0, timeout: float = TIMEOUT_S) -> dict:
+        found: list[dict] = []
+
+        def match() -> bool:
+            found[:] = [e for r, e in self.events[since:] if r == robot and e["kind"] == kind
+                        and (seq is None or e["seq"] == seq)]
+            return bool(found)
+        self.wait(match, timeout, f"{kind} event from {robot} (seq {seq})")
+        return found[0]
+
+    def put(self, key: str, payload: bytes) -> None:
+        if key not in self._pubs:
+            pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                 priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
+            end = time.monotonic() + TIMEOUT_S
+            while not pub.matching_status.matching and time.monotonic() < end:
+                time.sleep(0.005)  # matching status is only polled here; bounded
+            self._pubs[key] = pub
+        self._pubs[key].put(payload)
+
+    def speed(self, robot: str) -> float:
+        return abs(self.truth[robot]["vel"][0])
+
+    def close(self) -> None:
+        for p in self._pubs.values():
+            p.undeclare()
+        for s in self._subs:
+            s.undeclare()
+        self.session.close()
+
+
+@pytest.fixture(scope="module")
+def net():
+    network = Network(ROBOTS)
+    try:
+        yield network
+    finally:
+        network.close()
+
+
+@pytest.fixture(scope="module")
+def watch(net):
+    w = Watch(net.endpoint)
+    names = [f"{t}/{i}" for t, i in ROBOTS]
+    w.wait(lambda: all(w.states.get(n, {}).get("localized") for n in names) and len(w.truth) == len(names),
+           what="every robot localized and every truth seen")
+    yield w
+    w.close()
+
+
+def _still(watch: Watch, robot: str) -> None:
+    """Halt one robot (raw) and wait until it reports halted."""
+    seq = 9000 + int(time.time() * 1000) % 1000
+    start = len(watch.events)
+    watch.put(f"racbot/robot/{robot}/cmd/halt", msgpack.packb({"seq": seq}))
+    watch.event(robot, "accepted", seq, since=start)
+    watch.wait(lambda: watch.states[robot]["mode"] == "halted", what=f"{robot} halted")
+
+
+def test_every_robot_is_alive_and_listed(net, watch):
+    with Field(connect=net.endpoint) as field:
+        listed = {str(r) for r in field.robots(timeout=2.0)}
+    assert listed == {f"{t}/{i}" for t, i in ROBOTS}
+
+
+def test_client_set_position_arrives_within_1cm_in_ground_truth(net, watch):
+    with Field(connect=net.endpoint) as field:
+        outcome = field.robot("blue", 0).set_position(-0.6, 0.8, h=1.0, wait=True, timeout=15.0)
+    assert outcome.accepted and outcome.arrived, outcome
+    watch.wait(lambda: watch.speed("blue/0") < 0.01, what="blue/0 at rest")
+    x, y, h = watch.truth["blue/0"]["pose"]
+    assert math.hypot(x + 0.6, y - 0.8) < 0.01
+    assert abs(math.remainder(h - 1.0, 2 * math.pi)) < math.radians(2)
+
+
+def test_raw_set_velocity_moves_then_times_out_and_stops(watch):
+    robot = "blue/1"
+    _still(watch, robot)
+    start = len(watch.events)
+    x0 = watch.truth[robot]["pose"][0]
+    watch.put(f"racbot/robot/{robot}/cmd/setVelocity", msgpack.packb({"v": 0.5, "angle": 0.0, "seq": 21, "ttl": 0.6}))
+    watch.event(robot, "accepted", 21, since=start)
+    watch.wait(lambda: watch.speed(robot) > 0.3, what=f"{robot} moving")
+    timeout = watch.event(robot, "timeout", 21, since=start)
+    watch.event(robot, "halted", since=start)
+    watch.wait(lambda: watch.speed(robot) < 0.01, what=f"{robot} stopped")
+    assert watch.truth[robot]["pose"][0] > x0 + 0.1  # it did drive along +x
+    assert timeout["reason"]
+
+
+@pytest.mark.parametrize("scope", ["robot", "team", "all"])
+def test_halts_of_each_scope_stop_their_robots(watch, scope):
+    movers = ["blue/0", "blue/1", "yellow/0"]
+    for r in movers:
+        _still(watch, r)
+    start = len(watch.events)
+    for i, r in enumerate(movers):
+        angle = math.pi if r.startswith("yellow") else 0.0
+        watch.put(f"racbot/robot/{r}/cmd/setVelocity", msgpack.packb({"v": 0.6, "angle": angle, "seq": 30 + i,
+                                                                       "ttl": 5.0}))
+    watch.wait(lambda: all(watch.speed(r) > 0.3 for r in movers), what="all moving")
+    key = {"robot": "racbot/robot/blue/0/cmd/halt", "team": "racbot/team/blue/cmd/halt",
+           "all": "racbot/cmd/halt"}[scope]
+    targets = {"robot": ["blue/0"], "team": ["blue/0", "blue/1"], "all": movers}[scope]
+    t_halt = time.monotonic()
+    watch.put(key, msgpack.packb({"seq": 40}))
+    for r in targets:
+        watch.event(r, "halted", since=start)
+    watch.wait(lambda: all(watch.speed(r) < 0.01 for r in targets), what="halted robots still")
+    assert time.monotonic() - t_halt < 2.0  # SSL HALT: still within 2 s
+    for r in set(movers) - set(targets):
+        assert watch.states[r]["mode"] == "velocity" and watch.speed(r) > 0.3
+    for r in movers:
+        _still(watch, r)
+
+
+BAD = [
+    ("setPosition", b"\xc1\xc1 not msgpack", None, "not valid MessagePack"),
+    ("setPosition", msgpack.packb([1.0, 2.0]), None, "must be a MessagePack map"),
+    ("setPosition", msgpack.packb({"x": 0.5, "seq": 51}), 51, "missing field 'y'"),
+    ("setPosition", msgpack.packb({"x": 0.5, "y": "up", "seq": 52}), 52, "must be a number"),
+    ("setPosition", msgpack.packb({"x": float("nan"), "y": 0.0, "seq": 53}), 53, "must be finite"),
+    ("setVelocity", msgpack.packb({"v": float("inf"), "angle": 0.0, "seq": 54}), 54, "must be finite"),
+    ("setPosition", msgpack.packb({"x": 12.0, "y": 0.0, "seq": 55}), 55, "outside the field"),
+    ("setVelocity", msgpack.packb({"v": 9.0, "angle": 0.0, "seq": 56}), 56, "exceeds the robot's limit"),
+    ("setPosition", msgpack.packb({"x": 0.1, "y": 0.0, "ver": 7, "seq": 57}), 57, "unsupported protocol version"),
+    ("setPosition", msgpack.packb({"x": 0.1, "y": 0.0, "seq": 58, "pad": "z" * 4000}), None, "exceeds the 1024-byte"),
+    ("dance", msgpack.packb({"seq": 59}), 59, "unknown command"),
+]
+
+
+def test_bad_input_is_rejected_with_a_reason_and_the_robot_still_obeys(watch):
+    robot = "yellow/0"
+    _still(watch, robot)
+    for name, payload, seq, fragment in BAD:
+        start = len(watch.events)
+        watch.put(f"racbot/robot/{robot}/cmd/{name}", payload)
+        ev = watch.event(robot, "rejected", seq, since=start)
+        assert fragment in ev["reason"], (fragment, ev)
+        assert watch.states[robot]["mode"] == "halted"  # kept doing what it did
+    start = len(watch.events)
+    watch.put(f"racbot/robot/{robot}/cmd/setPosition", msgpack.packb({"x": 1.2, "y": -0.4, "seq": 60}))
+    watch.event(robot, "accepted", 60, since=start)
+    watch.event(robot, "arrived", 60, since=start)
+    x, y, _ = watch.truth[robot]["pose"]
+    assert math.hypot(x - 1.2, y + 0.4) < 0.01
+
+
+STRATEGY = """
+import sys, threading
+from racbot.client import Field
+field = Field(connect=sys.argv[1])
+outcome = field.robot("blue", 1).set_velocity(0.5, -1.57, ttl=0.5)
+print("renewing" if outcome.accepted else "rejected " + outcome.reason, flush=True)
+threading.Event().wait()
+"""
+
+
+def test_killing_a_strategy_mid_set_velocity_stops_its_robot(net, watch):
+    robot = "blue/1"
+    _still(watch, robot)
+    start = len(watch.events)
+    strategy = subprocess.Popen([sys.executable, "-c", STRATEGY, net.endpoint], stdout=subprocess.PIPE, text=True)
+    try:
+        assert strategy.stdout.readline().strip() == "renewing"
+        watch.wait(lambda: watch.speed(robot) > 0.3, what=f"{robot} driven by the strategy")
+        # Renewed for longer than one ttl: still moving.
+        watch.wait(lambda: len([e for r, e in watch.events[start:] if r == robot and e["kind"] == "accepted"]) >= 4,
+                   what="renewals")
+        assert watch.states[robot]["mode"] == "velocity"
+    finally:
+        strategy.send_signal(signal.SIGKILL)
+        strategy.wait(10)
+    t_kill = time.monotonic()
+    watch.event(robot, "timeout", since=start)
+    watch.wait(lambda: watch.speed(robot) < 0.01, what=f"{robot} stopped")
+    # ttl 0.5 s + braking from 0.5 m/s at 4 m/s² (0.125 s) + margin
+    assert time.monotonic() - t_kill < 1.5
+
+
+def test_examples_run_against_the_field(net, watch):
+    for r in ("blue/0", "blue/1", "yellow/0"):
+        _still(watch, r)
+    for example in ("00_drive_one_robot.py", "01_velocity_and_halt.py", "02_team_halt.py"):
+        out = subprocess.run([sys.executable, f"examples/{example}", "--connect", net.endpoint, "--robot", "blue/0"],
+                             capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, (example, out.stdout, out.stderr)
+        watch.wait(lambda: watch.states["blue/0"]["mode"] in ("halted", "position"), what="blue/0 settled")
+        if watch.states["blue/0"]["mode"] != "position":
+            watch.wait(lambda: watch.states["blue/0"]["mode"] == "halted", what="blue/0 halted")
+
+
+def test_cli_send_and_config(net, watch):
+    _still(watch, "blue/0")
+    run = lambda *a: subprocess.run([sys.executable, "-m", "racbot.client.cli", "send", *a, "--connect", net.endpoint],  # noqa: E731
+                                    capture_output=True, text=True, timeout=60)
+    out = run("blue/0", "set-position", "-0.9", "0.2", "0.0", "--wait")
+    assert out.returncode == 0 and "arrived" in out.stdout, (out.stdout, out.stderr)
+    out = run("blue/0", "set-velocity", "9", "0")
+    assert out.returncode == 1 and "exceeds the robot's limit" in out.stdout + out.stderr
+    out = run("blue/0", "config", "limits.v_max_mps=1.5")
+    assert out.returncode == 0 and '"ok": true' in out.stdout
+    out = run("blue/0", "config", "robot.mass_kg=3")
+    assert out.returncode == 1 and "cannot change while the robot runs" in out.stdout + out.stderr
+    out = run("list")
+    assert out.returncode == 0 and set(out.stdout.split()) >= {"blue/0", "blue/1", "yellow/0"}
+
+
+def test_sigterm_brakes_publishes_a_last_state_and_withdraws_the_token(net, watch):
+    robot = "yellow/0"
+    _still(watch, robot)
+    start = len(watch.events)
+    watch.put(f"racbot/robot/{robot}/cmd/setVelocity", msgpack.packb({"v": 0.8, "angle": math.pi, "seq": 70,
+                                                                       "ttl": 5.0}))
+    watch.event(robot, "accepted", 70, since=start)
+    watch.wait(lambda: watch.speed(robot) > 0.5, what=f"{robot} moving")
+    rc = net.robots[("yellow", 0)].stop()
+    assert rc == 0
+    watch.wait(lambda: watch.alive.get(robot) is False, what="liveliness withdrawn")
+    assert watch.states[robot]["mode"] == "halted"
+    watch.wait(lambda: watch.speed(robot) < 0.01, what=f"{robot} still after shutdown")
