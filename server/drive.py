@@ -40,7 +40,7 @@ class FieldDrive:
     """Wheels simulated by a ``racbot field`` process on the network."""
 
     def __init__(self, session: zenoh.Session, keys: wire.Keys, team: str, robot_id: int) -> None:
-        self._lock = threading.Lock()
+        self._latest: bytes | None = None  # newest raw payload: the callback only stores it
         self._counts: tuple[int, int] | None = None
         self.bad_payloads = 0
         self.received = threading.Event()
@@ -48,18 +48,20 @@ class FieldDrive:
         self._sub = session.declare_subscriber(keys.sim_encoder(team, robot_id), self._on_encoder)
 
     def _on_encoder(self, sample: zenoh.Sample) -> None:
-        try:
-            enc = wire.Encoder.decode(sample.payload.to_bytes())
-        except wire.DecodeError:
-            self.bad_payloads += 1
-            return
-        with self._lock:
-            self._counts = (enc.left, enc.right)
+        # Holding the GIL as briefly as possible keeps the control loop's wake-ups on time;
+        # decoding happens in the loop, once a tick, for the newest sample only.
+        self._latest = sample.payload.to_bytes()
         self.received.set()
 
     def read(self, now_s: float) -> tuple[int, int] | None:
-        with self._lock:
-            return self._counts
+        raw, self._latest = self._latest, None
+        if raw is not None:
+            try:
+                enc = wire.Encoder.decode(raw)
+                self._counts = (enc.left, enc.right)
+            except wire.DecodeError:
+                self.bad_payloads += 1
+        return self._counts
 
     def write(self, now_s: float, torque_left_nm: float, torque_right_nm: float) -> None:
         self._pub.put(wire.Torque(now_s, torque_left_nm, torque_right_nm).encode())

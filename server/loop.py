@@ -4,7 +4,7 @@ Scheduling uses absolute deadlines on the monotonic clock (``next += period``),
 so lateness never accumulates; a tick that starts more than one period late
 is an overrun: it is counted and the schedule restarts from now instead of
 bursting to catch up.  Between deadlines the loop sleeps on a
-``threading.Event``: a Zenoh callback that hands the loop a command sets it,
+:class:`Waker` (a self-pipe): a Zenoh callback that hands the loop a command sets it,
 and the loop runs an extra tick at once (``early=True``) instead of waiting up
 to a period, then goes back to its schedule.
 
@@ -15,6 +15,8 @@ duration, overruns and early ticks.
 
 from __future__ import annotations
 
+import os
+import select
 import threading
 import time
 from collections import deque
@@ -45,21 +47,59 @@ class LoopStats:
                 "tick_p50": self.tick_p50_s, "tick_p99": self.tick_p99_s}
 
 
+class Waker:
+    """A self-pipe: ``set()`` from any thread wakes a ``wait(timeout)`` in the loop.
+
+    ``select`` with a timeout wakes as precisely as ``time.sleep`` (a
+    ``threading.Event`` adds a Python-level condition variable and is later
+    at the tail), and ``set()`` is one non-blocking ``os.write``.
+    """
+
+    def __init__(self) -> None:
+        self._r, self._w = os.pipe()
+        os.set_blocking(self._r, False)
+        os.set_blocking(self._w, False)
+
+    def set(self) -> None:
+        try:
+            os.write(self._w, b"!")
+        except BlockingIOError:  # already plenty of wake-ups pending
+            pass
+
+    def wait(self, timeout_s: float) -> bool:
+        """True when woken by ``set()`` (and then cleared), False when the timeout passed."""
+        ready, _, _ = select.select((self._r,), (), (), timeout_s)
+        if not ready:
+            return False
+        try:
+            while os.read(self._r, 4096):
+                pass
+        except BlockingIOError:
+            pass
+        return True
+
+    def close(self) -> None:
+        os.close(self._r)
+        os.close(self._w)
+
+
 class RealTimeLoop:
     """Calls ``tick(early)`` at ``rate_hz`` until ``stop`` is set."""
 
-    def __init__(self, rate_hz: float, tick: Callable[[bool], None], wake: threading.Event | None = None,
+    def __init__(self, rate_hz: float, tick: Callable[[bool], None], wake: Waker | None = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
         self.rate_hz = rate_hz
         self.period_s = 1.0 / rate_hz
         self._tick = tick
-        self.wake = wake or threading.Event()
+        self.wake = wake or Waker()
         self._clock = clock
         self._lateness: deque[float] = deque(maxlen=_WINDOW)
         self._durations: deque[float] = deque(maxlen=_WINDOW)
         self._ticks = self._early = self._overruns = 0
+        self._stats: LoopStats | None = None
+        self._stats_at = 0.0
 
     def run(self, stop: threading.Event) -> None:
         clock, period, wake = self._clock, self.period_s, self.wake
@@ -71,7 +111,6 @@ class RealTimeLoop:
                 if remaining <= 0:
                     break
                 if wake.wait(remaining):
-                    wake.clear()
                     if stop.is_set():
                         return
                     self._early += 1
@@ -90,7 +129,15 @@ class RealTimeLoop:
         self._durations.append(self._clock() - t0)
         self._ticks += 1
 
-    def stats(self) -> LoopStats:
+    def stats(self, max_age_s: float = 0.25) -> LoopStats:
+        """The statistics, recomputed at most every ``max_age_s`` (percentiles are not free)."""
+        now = self._clock()
+        if self._stats is not None and now - self._stats_at < max_age_s:
+            return self._stats
+        self._stats, self._stats_at = self._compute(), now
+        return self._stats
+
+    def _compute(self) -> LoopStats:
         late = np.fromiter(self._lateness, float) if self._lateness else np.zeros(1)
         dur = np.fromiter(self._durations, float) if self._durations else np.zeros(1)
         return LoopStats(self.rate_hz, self._ticks, self._early, self._overruns,

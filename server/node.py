@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import signal
 import sys
 import threading
@@ -243,6 +244,7 @@ class RobotNode:
         self.drive.close()
         self._state_pub.undeclare()
         self._event_pub.undeclare()
+        self.loop.wake.close()
         if self._own_session:
             self.session.close()
 
@@ -287,9 +289,20 @@ def main(args: argparse.Namespace) -> int:
         start = Pose(*args.start)
         t0 = time.time()
         factory = lambda s, k: SimDrive(config.robot, start, t0, seed=args.seed)  # noqa: E731
+    # Zenoh callbacks run on other threads: let the control loop take the GIL back
+    # within 0.5 ms instead of Python's default 5 ms.
+    sys.setswitchinterval(0.0005)
     node = RobotNode(net, args.team, args.id, config, drive_factory=factory)
+    # Everything built so far lives as long as the process: keep it out of the
+    # cyclic collector so its full passes stay short inside the loop.
+    gc.collect()
+    gc.freeze()
+
+    def request_stop(*_: object) -> None:
+        node.stop.set()
+        node.loop.wake.set()
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: node.stop.set())
+        signal.signal(sig, request_stop)
     print(f"robot {args.team}/{args.id}: {config.control_rate_hz:.0f} Hz, drive {args.drive}, "
           f"prefix {net.prefix}", file=sys.stderr, flush=True)
     try:

@@ -1,0 +1,62 @@
+"""The real-time loop: rate, early wake-ups, overruns (counts, not timings)."""
+
+import threading
+import time
+
+from racbot.server.loop import RealTimeLoop, Waker
+
+
+def test_a_waker_wakes_a_waiting_loop_at_once_and_times_out_otherwise():
+    w = Waker()
+    try:
+        assert w.wait(0.001) is False
+        threading.Timer(0.01, w.set).start()
+        assert w.wait(5.0) is True
+        assert w.wait(0.001) is False  # cleared by the wake-up
+    finally:
+        w.close()
+
+
+def test_the_loop_ticks_at_its_rate_and_runs_an_extra_tick_when_woken():
+    ticks: list[bool] = []
+    stop = threading.Event()
+    done = threading.Event()
+
+    def tick(early: bool) -> None:
+        ticks.append(early)
+        if not early and ticks.count(False) == 50:
+            loop.wake.set()  # like a command arriving
+        if len(ticks) >= 120:
+            stop.set()
+            done.set()
+
+    loop = RealTimeLoop(500.0, tick)
+    thread = threading.Thread(target=loop.run, args=(stop,))
+    started = time.monotonic()
+    thread.start()
+    assert done.wait(10.0)
+    thread.join(5.0)
+    loop.wake.close()
+    assert ticks.count(True) == 1
+    stats = loop.stats(max_age_s=0.0)
+    assert stats.ticks == 120 and stats.early_ticks == 1
+    # 119 scheduled ticks at 2 ms: the loop kept to its schedule (no burst, no drift beyond overruns).
+    assert time.monotonic() - started >= 0.2
+
+
+def test_an_overrun_is_counted_and_the_schedule_restarts():
+    stop = threading.Event()
+    count = [0]
+
+    def tick(early: bool) -> None:
+        count[0] += 1
+        if count[0] == 5:
+            time.sleep(0.02)  # ten periods late
+        if count[0] >= 20:
+            stop.set()
+
+    loop = RealTimeLoop(500.0, tick)
+    loop.run(stop)
+    loop.wake.close()
+    assert loop.stats(max_age_s=0.0).overruns >= 1
+    assert count[0] == 20  # no burst of catch-up ticks was squeezed in beyond the schedule
