@@ -100,6 +100,7 @@ class RobotNode:
     def _on_vision(self, sample: zenoh.Sample) -> None:
         try:
             self._vision.append(sample.payload.to_bytes())
+            self.loop.wake.set()  # fuse it now rather than up to a period later
         except Exception as exc:
             print(f"robot {self.team}/{self.id}: vision callback failed: {exc!r}", file=sys.stderr)
 

@@ -296,3 +296,32 @@ def test_sigterm_brakes_publishes_a_last_state_and_withdraws_the_token(net, watc
     watch.wait(lambda: watch.alive.get(robot) is False, what="liveliness withdrawn")
     assert watch.states[robot]["mode"] == "halted"
     watch.wait(lambda: watch.speed(robot) < 0.01, what=f"{robot} still after shutdown")
+
+
+def test_a_router_joins_field_robots_and_clients_across_processes():
+    # Deployment across machines: `racbot router` is the hub; the field and the robots
+    # connect to it instead of the field listening.
+    from harness import Process, free_port
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    procs = []
+    try:
+        router = Process(["router", "--listen", endpoint], "router: listening")
+        procs.append(router)
+        router.wait_ready()
+        field = Process(["field", "--robots", "yellow:3", "--connect", endpoint], "field:")
+        procs.append(field)
+        robot = Process(["robot", "--team", "yellow", "--id", "3", "--connect", endpoint], "drive field")
+        procs.append(robot)
+        field.wait_ready()
+        robot.wait_ready()
+        w = Watch(endpoint)
+        try:
+            w.wait(lambda: w.states.get("yellow/3", {}).get("localized", False), what="yellow/3 localized via router")
+            start = len(w.events)
+            w.put("racbot/robot/yellow/3/cmd/setPosition", msgpack.packb({"x": 1.0, "y": 0.2, "seq": 80}))
+            w.event("yellow/3", "arrived", 80, since=start)
+        finally:
+            w.close()
+    finally:
+        for p in reversed(procs):
+            p.stop()
