@@ -1,0 +1,118 @@
+"""``racbot demo``: a simulated field, its robots and the viewer, all on this machine.
+
+Starts ``racbot field``, one ``racbot robot`` per robot and ``racbot view``
+as child processes on 127.0.0.1, waits until each says it is ready, prints
+the viewer's URL (it opens nothing) and runs until Ctrl-C or SIGTERM, which
+end every process it started.  A child that dies ends the demo with its
+last words.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import subprocess
+import sys
+import threading
+from typing import Sequence
+
+from racbot.client.net import DEFAULT_ENDPOINT
+
+_READY_TIMEOUT_S = 30.0
+
+
+class _Child:
+    def __init__(self, name: str, args: Sequence[str], ready: str, on_exit: threading.Event) -> None:
+        self.name = name
+        self.proc = subprocess.Popen([sys.executable, "-m", "racbot.client.cli", *args],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        self.ready = threading.Event()
+        self.lines: list[str] = []
+        self._ready_text = ready
+        self._on_exit = on_exit
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self.lines = (self.lines + [line.rstrip()])[-20:]
+            if self._ready_text in line:
+                self.ready.set()
+        self.proc.wait()
+        self._on_exit.set()
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(10)
+
+
+def add_demo_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robots", default="blue:0,yellow:0", metavar="SPEC",
+                   help="robots on the field, e.g. blue:0-2,yellow:0-1 (default: one per team)")
+    p.add_argument("--host", default="127.0.0.1", help="viewer address (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8080, help="viewer port (default 8080)")
+    p.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help=f"the field's Zenoh endpoint (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--prefix", default="racbot", help="key prefix (default racbot)")
+
+
+def main(args: argparse.Namespace) -> int:
+    from racbot.sim.field import parse_robots
+    try:
+        robots = parse_robots(args.robots)
+    except ValueError as exc:
+        print(f"racbot demo: {exc}", file=sys.stderr)
+        return 2
+    net = ["--prefix", args.prefix]
+    ended = threading.Event()
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    children: list[_Child] = []
+    try:
+        field = _Child("field", ["field", "--robots", args.robots, "--listen", args.endpoint, *net], "field:", ended)
+        children.append(field)
+        if not _ready(field, stop, ended):
+            return 0 if stop.is_set() else _failed(children)
+        for team, rid in robots:
+            children.append(_Child(f"robot {team}/{rid}", ["robot", "--team", team, "--id", str(rid),
+                                                            "--connect", args.endpoint, *net], "drive field", ended))
+        children.append(_Child("viewer", ["view", "--host", args.host, "--port", str(args.port),
+                                          "--connect", args.endpoint, *net], "viewer:", ended))
+        for child in children[1:]:
+            if not _ready(child, stop, ended):
+                return 0 if stop.is_set() else _failed(children)
+        url = next((line.split("viewer: ", 1)[1] for line in children[-1].lines if "viewer: " in line),
+                   f"http://{args.host}:{args.port}")
+        print(f"racbot demo: {len(robots)} robots on the field; open {url}  (Ctrl-C ends everything)", flush=True)
+        while not stop.is_set():
+            if ended.wait(0.5) and any(c.proc.poll() is not None for c in children):
+                return _failed(children)
+        return 0
+    finally:
+        for child in reversed(children):
+            child.stop()
+
+
+def _ready(child: _Child, stop: threading.Event, ended: threading.Event) -> bool:
+    waited = 0.0
+    while not child.ready.wait(0.2):
+        waited += 0.2
+        if stop.is_set() or child.proc.poll() is not None or waited > _READY_TIMEOUT_S:
+            return False
+    return True
+
+
+def _failed(children: list[_Child]) -> int:
+    for child in children:
+        if child.proc.poll() is not None or not child.ready.is_set():
+            print(f"racbot demo: {child.name} failed:", file=sys.stderr)
+            for line in child.lines[-5:]:
+                print(f"  {line}", file=sys.stderr)
+            break
+    return 1
