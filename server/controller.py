@@ -68,8 +68,10 @@ REFUSALS: dict[Mode, str] = {
 _FEEDBACK_HEADROOM = 1.25
 # How far a velocity-mode reference may run ahead of a stuck robot (m).
 _VELOCITY_LEAD_MAX_M = 0.05
-# Encoder increments faster than this multiple of v_max are a sensor fault.
+# Encoder increments faster than this multiple of v_max are a sensor fault,
+# judged over at least this window (samples and ticks need not line up).
 _ENCODER_FAULT_FACTOR = 5.0
+_ENCODER_FAULT_MIN_WINDOW_S = 0.01
 # Encoder window for the wheel-speed estimate (ticks).
 _SPEED_WINDOW = 4
 # Time constant of the differentiator of the feedback correction (s).
@@ -241,7 +243,10 @@ class Controller:
     # -- the tick -------------------------------------------------------------
 
     def tick(self, now_s: float, encoder_counts: tuple[int, int],
-             vision: Iterable[VisionPose] = (), commands: Iterable[Command] = ()) -> TickResult:
+             vision: Iterable[VisionPose] = (), commands: Iterable[Command] = (),
+             encoder_time_s: float | None = None) -> TickResult:
+        """One control step.  ``encoder_time_s``: when the counts were sampled, if the
+        drive knows (a networked drive delivers them at its own rate); default ``now_s``."""
         cfg = self.config
         robot = cfg.robot
         dt = (now_s - self._last_t) if self._last_t is not None else 1.0 / cfg.control_rate_hz
@@ -251,15 +256,20 @@ class Controller:
 
         # Odometry and the wheel-speed estimate from the encoder window.
         left, right = encoder_counts
+        t_enc = now_s if encoder_time_s is None else encoder_time_s
+        sample_dt = 0.0
         if self._counts:
-            _, last_l, last_r = self._counts[-1]
+            last_t, last_l, last_r = self._counts[-1]
             d_left = (left - last_l) * robot.metres_per_count
             d_right = (right - last_r) * robot.metres_per_count
+            sample_dt = t_enc - last_t
         else:
             d_left = d_right = 0.0
-        self._counts.append((now_s, left, right))
+        if not self._counts or sample_dt > 0.0:  # a repeated sample adds nothing to the window
+            self._counts.append((t_enc, left, right))
         jump = abs(d_left) if abs(d_left) > abs(d_right) else abs(d_right)
-        if jump > self._encoder_fault_mps * dt and self.mode is not Mode.FAULT:
+        allowed = self._encoder_fault_mps * max(sample_dt, dt, _ENCODER_FAULT_MIN_WINDOW_S)
+        if jump > allowed and self.mode is not Mode.FAULT:
             self.mode = Mode.FAULT
             events.append(Event(now_s, "fault", None, f"encoder jump of {jump:.3f} m in one tick"))
             d_left = d_right = 0.0

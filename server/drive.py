@@ -14,7 +14,7 @@ its own camera; a field drive returns nothing, vision comes from the network.
 from __future__ import annotations
 
 import threading
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import zenoh
 
@@ -23,9 +23,15 @@ from racbot.client.net import stream_publisher
 from racbot.server.commands import VisionPose
 
 
+class EncoderReading(NamedTuple):
+    t_s: float  # when the counts were sampled (the caller's clock)
+    left: int
+    right: int
+
+
 class Drive(Protocol):
-    def read(self, now_s: float) -> tuple[int, int] | None:
-        """The newest (left, right) encoder counts, or None before the first."""
+    def read(self, now_s: float) -> EncoderReading | None:
+        """The newest encoder counts, or None before the first."""
 
     def write(self, now_s: float, torque_left_nm: float, torque_right_nm: float) -> None:
         """Apply these wheel torques from now on."""
@@ -41,7 +47,7 @@ class FieldDrive:
 
     def __init__(self, session: zenoh.Session, keys: wire.Keys, team: str, robot_id: int) -> None:
         self._latest: bytes | None = None  # newest raw payload: the callback only stores it
-        self._counts: tuple[int, int] | None = None
+        self._reading: EncoderReading | None = None
         self.bad_payloads = 0
         self.received = threading.Event()
         self._pub = stream_publisher(session, keys.sim_torque(team, robot_id), realtime=True)
@@ -53,15 +59,15 @@ class FieldDrive:
         self._latest = sample.payload.to_bytes()
         self.received.set()
 
-    def read(self, now_s: float) -> tuple[int, int] | None:
+    def read(self, now_s: float) -> EncoderReading | None:
         raw, self._latest = self._latest, None
         if raw is not None:
             try:
                 enc = wire.Encoder.decode(raw)
-                self._counts = (enc.left, enc.right)
+                self._reading = EncoderReading(enc.t, enc.left, enc.right)
             except wire.DecodeError:
                 self.bad_payloads += 1
-        return self._counts
+        return self._reading
 
     def write(self, now_s: float, torque_left_nm: float, torque_right_nm: float) -> None:
         self._pub.put(wire.Torque(now_s, torque_left_nm, torque_right_nm).encode())

@@ -160,14 +160,15 @@ class RobotNode:
         for ev in rejections:
             self._event_pub.put(ev.encode())
         commands = self._waiting + commands
-        counts = self.drive.read(now)
-        if counts is None:  # no encoder yet: nothing to control, commands wait
+        reading = self.drive.read(now)
+        if reading is None:  # no encoder yet: nothing to control, commands wait
             self._waiting = commands
             return
         self._waiting = []
         vision, sent = self._vision_poses()
         vision += self.drive.vision(now)
-        result = self.controller.tick(now, counts, vision, commands)
+        result = self.controller.tick(now, (reading.left, reading.right), vision, commands,
+                                      encoder_time_s=reading.t_s)
         self.drive.write(now, result.torque_left_nm, result.torque_right_nm)
         if sent:  # vision-to-estimate: frame sent -> estimate updated and torques out (same host clock)
             done = time.time()

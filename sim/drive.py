@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from racbot.server.commands import VisionPose
 from racbot.server.config import RobotParams
+from racbot.server.drive import EncoderReading
 from racbot.server.geometry import Pose
 from racbot.sim.camera import Camera, CameraParams
 from racbot.sim.robot import RobotBody
@@ -40,9 +41,10 @@ class SimDrive:
                 self.camera.step(self._sim_t, {_KEY: self.body.pose})
             self.body.step(self._dt, self._torques)
 
-    def read(self, now_s: float) -> tuple[int, int] | None:
+    def read(self, now_s: float) -> EncoderReading:
         self._advance(now_s)
-        return self.body.encoder_counts
+        left, right = self.body.encoder_counts
+        return EncoderReading(self._t0 + self._sim_t, left, right)
 
     def write(self, now_s: float, torque_left_nm: float, torque_right_nm: float) -> None:
         self._torques = (torque_left_nm, torque_right_nm)

@@ -121,3 +121,20 @@ def test_renewing_a_setvelocity_keeps_it_alive():
         assert out.snapshot.mode is Mode.VELOCITY
         for j in range(k + 1, k + 50):
             assert "timeout" not in [e.kind for e in _tick(ctrl, j).events]
+
+
+def test_early_ticks_between_encoder_samples_are_not_a_fault():
+    # A networked drive samples at its own rate; a tick woken early by a command
+    # sees counts that moved 2 ms worth (4 mm at 2 m/s) though only 0.1 ms passed.
+    ctrl = _localized()
+    counts = 0
+    per_sample = round(0.004 / CFG.robot.metres_per_count)
+    t = 0.0
+    for k in range(200):
+        t += 0.002
+        counts += per_sample
+        out = ctrl.tick(t, (counts, counts), encoder_time_s=t - 0.0019)
+        out = ctrl.tick(t + 0.0001, (counts, counts), encoder_time_s=t - 0.0019)
+        assert out.snapshot.mode is not Mode.FAULT
+    # And the speed comes from the sample times: 4 mm every 2 ms is 2 m/s.
+    assert out.snapshot.v_mps == pytest.approx(2.0, rel=0.01)
