@@ -71,6 +71,16 @@ def _field(args: argparse.Namespace) -> int:
     return field_main(args)
 
 
+def _view(args: argparse.Namespace) -> int:
+    from racbot.client.viewer import main as view_main
+    return view_main(args)
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from racbot.client.demo import main as demo_main
+    return demo_main(args)
+
+
 def _router(args: argparse.Namespace) -> int:
     import signal
     import threading
@@ -90,7 +100,9 @@ def _router(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from racbot.client.net import add_net_args
     from racbot.server.node import add_robot_args
+    from racbot.client.demo import add_demo_args
     from racbot.client.send import add_send_args
+    from racbot.client.viewer import add_view_args
     from racbot.sim.field import add_field_args
 
     parser = argparse.ArgumentParser(prog="racbot", description="RACBOT-RT: control for differential-drive soccer robots")
@@ -102,6 +114,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_robot_args(rb)
     rb.set_defaults(func=_robot)
     add_send_args(sub)
+    vw = sub.add_parser("view", help="serve the live web viewer (viser) of a field, on 127.0.0.1 by default")
+    add_view_args(vw)
+    vw.set_defaults(func=_view)
+    dm = sub.add_parser("demo", help="a simulated field, its robots and the viewer, all on this machine")
+    add_demo_args(dm)
+    dm.set_defaults(func=_demo)
     rt = sub.add_parser("router", help="run a Zenoh router for deployments across machines")
     add_net_args(rt, listen_default=True)
     rt.set_defaults(func=_router)

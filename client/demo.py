@@ -24,8 +24,11 @@ _READY_TIMEOUT_S = 30.0
 class _Child:
     def __init__(self, name: str, args: Sequence[str], ready: str, on_exit: threading.Event) -> None:
         self.name = name
+        # Its own session: a Ctrl-C in the terminal reaches the demo only, which then
+        # ends the children in order (robots brake before the field goes away).
         self.proc = subprocess.Popen([sys.executable, "-m", "racbot.client.cli", *args],
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                     start_new_session=True)
         self.ready = threading.Event()
         self.lines: list[str] = []
         self._ready_text = ready
@@ -95,7 +98,7 @@ def main(args: argparse.Namespace) -> int:
                 return _failed(children)
         return 0
     finally:
-        for child in reversed(children):
+        for child in reversed(children):  # viewer, robots, then the field
             child.stop()
 
 

@@ -105,8 +105,7 @@ def marking_segments(g: FieldGeometry) -> np.ndarray:
     hl, hw = g.length_m / 2, g.width_m / 2
     parts = [
         _segments(rect(-hl, -hw, hl, hw), closed=True),  # touch lines and goal lines
-        _segments(np.array([[0.0, -hw], [0.0, hw]])),  # halfway line
-        _segments(np.array([[-hl, 0.0], [hl, 0.0]])),  # centre line, goal to goal
+        _segments(np.array([[0.0, -hw], [0.0, hw]])),  # halfway (centre) line
         _segments(circle(g.center_radius_m, 64), closed=True),
     ]
     for side in (-1.0, 1.0):
@@ -127,7 +126,9 @@ def draw_field(scene: viser.SceneApi, g: FieldGeometry) -> None:
     ex, ey = g.half_extent_m
     vertices = np.array([[-ex, -ey, 0.0], [ex, -ey, 0.0], [ex, ey, 0.0], [-ex, ey, 0.0]], dtype=np.float32)
     faces = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
-    scene.add_mesh_simple("/field/plane", vertices, faces, color=FIELD_RGB, flat_shading=True, side="double",
+    # Toon shading: the cheapest lit material viser offers (a software-rendered
+    # browser pays for every lit pixel of this plane each frame).
+    scene.add_mesh_simple("/field/plane", vertices, faces, color=FIELD_RGB, material="toon3", side="double",
                           cast_shadow=False, receive_shadow=False)
     scene.add_line_segments("/field/lines", marking_segments(g), LINE_RGB, thickness=g.line_m,
                             position=(0.0, 0.0, _Z_LINES))
@@ -139,7 +140,7 @@ def draw_field(scene: viser.SceneApi, g: FieldGeometry) -> None:
                                 thickness=2 * g.line_m, position=(0.0, 0.0, _Z_LINES))
 
 
-def top_view(g: FieldGeometry, fov_rad: float = CAMERA_FOV_RAD, aspect: float = 1.25) -> tuple[float, float, float]:
+def top_view(g: FieldGeometry, fov_rad: float = CAMERA_FOV_RAD, aspect: float = 1.0) -> tuple[float, float, float]:
     """Camera position straight above the centre that shows the whole plane in a view of ``aspect`` (w/h)."""
     ex, ey = g.half_extent_m
     half_h = max(ey, ex / aspect)
@@ -181,7 +182,7 @@ class RobotGlyph:
         self._group = scene.add_frame(root, show_axes=False)
         self.est = scene.add_frame(f"{root}/est", show_axes=False, visible=False)
         scene.add_cylinder(f"{root}/est/body", radius=BODY_RADIUS_M, height=BODY_HEIGHT_M, color=TEAM_RGB[team],
-                           radial_segments=32, cast_shadow=False, receive_shadow=False,
+                           radial_segments=32, material="toon3", cast_shadow=False, receive_shadow=False,
                            position=(0.0, 0.0, BODY_HEIGHT_M / 2))
         scene.add_line_segments(f"{root}/est/heading", _segments(np.array([[0.0, 0.0], [BODY_RADIUS_M, 0.0]])),
                                 (20, 20, 20), thickness=0.03, position=(0.0, 0.0, _Z_TOP))
@@ -206,7 +207,7 @@ class RobotGlyph:
         self.ref_label = scene.add_label(f"{root}/ref/mode", "", position=(0.0, -0.05, _Z_MARK),
                                          anchor="top-center", font_screen_scale=0.8)
         self.dots = scene.add_point_cloud(f"{root}/dots", np.zeros((1, 3), dtype=np.float32), DOT_RGB,
-                                          point_size=0.012, point_shape="circle", precision="float32",
+                                          point_size=0.015, point_shape="circle", precision="float32",
                                           point_shading="flat", position=(0.0, 0.0, _Z_DOTS), visible=False)
         self.track = scene.add_line_segments(f"{root}/track", np.zeros((1, 2, 3)), TRACK_RGB[team],
                                              thickness=0.012, position=(0.0, 0.0, _Z_TRACK), visible=False)
@@ -287,7 +288,6 @@ class RobotGlyph:
             self.dots.visible = False
             return
         self.dots.points = np.column_stack([dots, np.zeros(len(dots))]).astype(np.float32)
-        self.dots.colors = np.array(DOT_RGB, dtype=np.uint8)
         if not self.dots.visible:
             self.dots.visible = True
 

@@ -1,0 +1,286 @@
+"""``racbot view``: the viser server, its Zenoh wiring and the render thread.
+
+::
+
+    Zenoh threads ──store──> Telemetry <──read── render thread (≤ render_hz) ──> viser scene + GUI
+      (robots' states/events via racbot.client.api.Field, vision/*, sim/*/truth, sim/alive)
+    GUI callbacks ──> command pool ──> Field / Robot (Outcome) ──> Telemetry.answer ──> "last answer"
+                  └─> ReplayRunner thread ──> Field / Robot, sim/disturb
+
+Zenoh callbacks only store; only the render thread draws, and it re-sends
+only what changed: robot poses at ``render_hz`` (default 20 Hz), dots at
+``DOTS_HZ``, tracks at ``TRACK_HZ``, panels and plots a few times a second.
+What the controls do (every command through :mod:`racbot.client.api`,
+disturbances as ``wire.Disturb`` on ``sim/disturb``, steering by clicking)
+is :mod:`racbot.client.viewer.commands`.
+
+:class:`Viewer` starts everything (``Viewer(net, port=0)`` for a free port,
+``.url``, ``.close()``); :func:`main` runs it until SIGINT or SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from typing import Any, Callable
+
+import viser
+import zenoh
+
+from racbot.client import wire
+from racbot.client.api import Field, RobotRef
+from racbot.client.net import NetConfig, command_publisher, net_from_args, open_session
+from racbot.client.viewer.options import DEFAULT_RENDER_HZ
+from racbot.client.viewer.commands import Commands
+from racbot.client.viewer.model import Telemetry
+from racbot.client.viewer.panels import Panels, field_table, robot_status
+from racbot.client.viewer.scene import FieldGeometry, RobotGlyph, configure_camera, draw_field
+
+log = logging.getLogger("racbot.viewer")
+
+DOTS_HZ = 10.0
+TRACK_HZ = 5.0
+PANEL_HZ = 4.0
+PLOT_HZ = 5.0
+
+
+class Viewer:
+    """The web viewer of one field's network, serving ``http://host:port`` until :meth:`close`.
+
+    ``net``: where to join (as every ``racbot`` process); ``port`` 0 picks a
+    free one; ``geometry``: the field drawn; ``render_hz``: scene updates per
+    second at most.  Raises ConnectionError when the network cannot be joined.
+    ``telemetry`` holds what was received, ``commands`` what the controls do.
+    """
+
+    def __init__(self, net: NetConfig, *, host: str = "127.0.0.1", port: int = 8080,
+                 geometry: FieldGeometry | None = None, render_hz: float = DEFAULT_RENDER_HZ) -> None:
+        if not render_hz > 0:
+            raise ValueError(f"render rate must be > 0 Hz, got {render_hz!r}")
+        self.geometry = geometry or FieldGeometry()
+        self.telemetry = Telemetry()
+        self._period_s = 1.0 / render_hz
+        self._stop = threading.Event()
+        self._closed = False
+        self._zenoh_entities: list[Any] = []
+        self.field = Field(net)
+        self.keys = self.field.keys
+        try:
+            # A second session for what the client library does not carry:
+            # vision frames, ground truth, the field's liveliness, disturbances.
+            self.session = open_session(net)
+        except BaseException:
+            self.field.close()
+            raise
+        try:
+            self.server = viser.ViserServer(host=host, port=_free_port(host) if port == 0 else port, verbose=False)
+        except BaseException:
+            self.session.close()
+            self.field.close()
+            raise
+        self._glyphs: dict[RobotRef, RobotGlyph] = {}
+        self._attached: set[RobotRef] = set()
+        self._alive_n = -1
+        self._answer_n = 0
+        self._replay_n = -1
+        self._due = {"dots": 0.0, "track": 0.0, "panel": 0.0, "plot": 0.0}
+        self._disturb_pub = command_publisher(self.session, self.keys.sim_disturb())
+        self._zenoh_entities.append(self._disturb_pub)
+        self.panels = self._build_page()
+        self.commands = Commands(self.field, self.telemetry, self.panels, self.geometry,
+                                 lambda msg: self._disturb_pub.put(msg.encode()))
+        self.commands.connect(self.server.scene)
+        self._subscribe()
+        self._thread = threading.Thread(target=self._render_loop, name="racbot-viewer-render", daemon=True)
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.server.get_host()}:{self.server.get_port()}"
+
+    def __enter__(self) -> "Viewer":
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop replays, renewals, the render thread, the web server and both sessions (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        self.commands.close()
+        self._stop.set()
+        self._thread.join(5.0)
+        for entity in self._zenoh_entities:
+            try:
+                entity.undeclare()
+            except Exception:  # already gone with its session
+                pass
+        self.session.close()
+        self.field.close()
+        self.server.stop()
+
+    # --- page and wiring ----------------------------------------------------------------
+
+    def _build_page(self) -> Panels:
+        scene = self.server.scene
+        scene.set_up_direction("+z")
+        # A view from above needs no image-based lighting; the environment map
+        # costs a software-rendered browser (headless, no GPU) seconds a frame.
+        scene.configure_environment_map(None)
+        scene.configure_default_lights(enabled=True, cast_shadow=False)
+        draw_field(scene, self.geometry)
+        configure_camera(self.server, self.geometry)
+        return Panels(self.server)
+
+    def _subscribe(self) -> None:
+        tel, keys, s = self.telemetry, self.keys, self.session
+
+        def guarded(decode: Callable[[bytes], Any], store: Callable[[Any], None]) -> Callable[[zenoh.Sample], None]:
+            def callback(sample: zenoh.Sample) -> None:  # a Zenoh thread: store and return
+                try:
+                    store(decode(sample.payload.to_bytes()))
+                except Exception as exc:
+                    log.debug("dropped a sample on %s: %s", sample.key_expr, exc)
+            return callback
+
+        def on_sim_alive(sample: zenoh.Sample) -> None:
+            tel.set_sim_alive(sample.kind == zenoh.SampleKind.PUT)
+
+        self._zenoh_entities += [
+            s.declare_subscriber(keys.vision("*"), guarded(wire.VisionFrame.decode, tel.add_frame)),
+            s.declare_subscriber(keys.all_truth(), guarded(wire.Truth.decode, tel.add_truth)),
+            s.liveliness().declare_subscriber(keys.sim_alive(), on_sim_alive, history=True),
+        ]
+        self.field.on_robots(tel.set_alive)
+
+    def _attach(self, ref: RobotRef) -> None:
+        """Subscribe to a newly seen robot's states and events (once per robot, from the render thread)."""
+        if ref in self._attached:
+            return
+        robot = self.field.robot(ref.team, ref.id)
+        robot.on_state(self.telemetry.add_state)
+        robot.on_event(lambda event, ref=ref: self.telemetry.add_event(ref, event))
+        self._attached.add(ref)
+
+    # --- the render thread --------------------------------------------------------------------
+
+    def _render_loop(self) -> None:
+        deadline = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                with self.server.atomic():
+                    self._render(time.monotonic())
+            except Exception:
+                log.exception("rendering failed")
+            deadline += self._period_s
+            lag = time.monotonic() - deadline
+            if lag > self._period_s:
+                deadline += lag  # fell behind: skip frames rather than burst
+            self._stop.wait(max(0.0, deadline - time.monotonic()))
+
+    def _due_now(self, what: str, now: float, rate_hz: float) -> bool:
+        if now < self._due[what]:
+            return False
+        self._due[what] = now + 1.0 / rate_hz
+        return True
+
+    def _render(self, now: float) -> None:
+        tel, p = self.telemetry, self.panels
+        if tel.alive_n != self._alive_n:
+            self._alive_n = tel.alive_n
+            self._sync_robots(tel.alive_refs())
+        dots_due, track_due = self._due_now("dots", now, DOTS_HZ), self._due_now("track", now, TRACK_HZ)
+        for ref, glyph in self._glyphs.items():
+            data = tel.get(ref)
+            if data is None:
+                continue
+            seen = glyph.seen
+            if data.state_n != seen["state"] and data.state is not None:
+                seen["state"] = data.state_n
+                glyph.update_state(data.state)
+            if data.truth_n != seen["truth"] and data.truth is not None:
+                seen["truth"] = data.truth_n
+                glyph.update_truth(data.truth)
+            if dots_due and data.dots_n != seen["dots"]:
+                seen["dots"] = data.dots_n
+                glyph.update_dots(tel.dots(ref))
+            if track_due and data.track_n != seen["track"]:
+                seen["track"] = data.track_n
+                glyph.update_track(tel.track(ref))
+        tel.flush_rejections()
+        answers = tel.answers_since(self._answer_n)
+        if answers:
+            self._answer_n = answers[-1].n
+            p.show_answers(answers)
+            for answer in answers:
+                if not answer.ok:
+                    for client in self.server.get_clients().values():
+                        client.add_notification("rejected", answer.text, color="red", auto_close_seconds=8.0)
+        if tel.replay_n != self._replay_n:
+            self._replay_n = tel.replay_n
+            p.show_replay(tel.replay)
+        self.commands.watch_drive()
+        selected = self.commands.selected()
+        if self._due_now("panel", now, PANEL_HZ):
+            rows = []
+            for ref in self._glyphs:
+                data = tel.get(ref)
+                rows.append((str(ref), data.state if data is not None else None))
+            p.show_table(field_table(rows))
+            p.show_sim(tel.sim_alive)
+            data = tel.get(selected) if selected is not None else None
+            p.show_status(robot_status(data.state, data.truth, tel.events(selected)) if data is not None
+                          else "no robot selected")
+        if selected is not None and self._due_now("plot", now, PLOT_HZ):
+            p.show_plots(tel.history(selected))
+
+    def _sync_robots(self, alive: list[RobotRef]) -> None:
+        for ref in alive:
+            self._attach(ref)
+            if ref not in self._glyphs:
+                self._glyphs[ref] = RobotGlyph(self.server.scene, ref.team, ref.id)
+        for ref in [r for r in self._glyphs if r not in alive]:
+            self._glyphs.pop(ref).remove()
+        self.panels.set_robots([str(r) for r in alive])
+
+def _free_port(host: str) -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+# --- racbot view ------------------------------------------------------------------------------------
+
+def main(args: argparse.Namespace) -> int:
+    """Serve the viewer until SIGINT or SIGTERM; 2 on bad arguments, 1 if the network cannot be joined."""
+    try:
+        geometry = FieldGeometry(length_m=args.field_length, width_m=args.field_width)
+        net = net_from_args(args)
+        if not args.render_rate > 0:
+            raise ValueError(f"--render-rate must be > 0, got {args.render_rate}")
+    except ValueError as exc:
+        print(f"racbot view: {exc}", file=sys.stderr)
+        return 2
+    try:
+        viewer = Viewer(net, host=args.host, port=args.port, geometry=geometry, render_hz=args.render_rate)
+    except (ConnectionError, zenoh.ZError, OSError) as exc:
+        print(f"racbot view: {exc}", file=sys.stderr)
+        return 1
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        print(f"viewer: {viewer.url}", file=sys.stderr, flush=True)
+        stop.wait()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        viewer.close()
+    return 0

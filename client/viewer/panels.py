@@ -1,0 +1,212 @@
+"""The viewer's GUI: the selected robot's panel (right) and the field's panel (below it).
+
+:class:`Panels` builds every widget once and exposes the handles the app
+wires to commands (``go``, ``drive``, the halts, the disturbances, the
+replays).  Its ``show_*`` methods turn stored telemetry into text and plot
+data; the render thread calls them, at most a few times a second.
+
+Robot panel: the robot chooser, the last answer line, steering (click to
+go with the heading given, go to x/y/h, speed + angle + drive toggle, halt
+robot/team/all), the robot's status and three uPlot plots of the last
+10 s (``model.WINDOW_S``): tracking error, velocities against their references, torques.
+Field panel: the robots' table, the simulated field's disturbances and the
+replays of the paper's Fig. 3.  Units on the page: m, rad, m/s, rad/s, N·m.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+import viser
+
+from racbot.client import wire
+from racbot.client.viewer.model import HISTORY_COLUMNS, Answer, ReplayStatus
+from racbot.client.viewer.scene import COV_MAGNIFICATION
+
+NO_ROBOT = "(no robot)"
+_COL = {name: i for i, name in enumerate(HISTORY_COLUMNS)}
+_PLOT_POINTS = 250  # the plots are decimated to about this many points
+
+LEGEND = (f"**Legend** — filled disc: estimated pose (team colour, dark bar = heading) · "
+          f"grey ring: ground truth (simulated field) · magenta: 2σ position ellipse ×{COV_MAGNIFICATION:g} · "
+          "white dots: vision detections (last 300) · line: last 10 s of estimates · "
+          "orange ring: target · small cyan ring: planner reference and mode.")
+
+
+def _plot(gui: viser.GuiApi, title: str, labels: Sequence[tuple[str, str, str]],
+          scales: Sequence[str]) -> viser.GuiUplotHandle:
+    """A uPlot over time (s, relative to now) with one or two y scales (left, right)."""
+    series: list[dict] = [{"label": "t (s)"}]
+    for label, colour, scale in labels:
+        series.append({"label": label, "stroke": colour, "width": 1.5, "scale": scale})
+    axes: list[dict] = [{"label": "s"}]
+    for i, scale in enumerate(scales):
+        axis: dict = {"scale": scale, "label": scale, "side": 3 if i == 0 else 1}
+        if i:
+            axis["grid"] = {"show": False}
+        axes.append(axis)
+    data = tuple(np.zeros(2) for _ in series)
+    return gui.add_uplot(data, tuple(series), title=title, scales={"x": {"time": False}},  # type: ignore[arg-type]
+                         axes=tuple(axes), aspect=2.0, legend={"show": True})  # type: ignore[arg-type]
+
+
+def _fmt(values: Sequence[float], digits: int = 3) -> str:
+    return ", ".join(f"{v:.{digits}f}" for v in values)
+
+
+def robot_status(state: wire.State | None, truth: wire.Truth | None, events: Sequence[wire.Event]) -> str:
+    """The selected robot's panel as markdown."""
+    if state is None:
+        return "no state received yet"
+    x, y, h = state.pose
+    lines = [f"**mode** `{state.mode}`" + ("" if state.localized else " · not localized")
+             + (" · arrived" if state.arrived and state.mode == "position" else ""),
+             f"**pose** x {x:.3f} m, y {y:.3f} m, h {h:.3f} rad"]
+    if state.target is not None:
+        lines.append(f"**target** {_fmt(state.target)}")
+    lines.append(f"**tracking error** (robot frame) x {state.error[0]:.4f} m, y {state.error[1]:.4f} m, "
+                 f"h {state.error[2]:.4f} rad")
+    if truth is not None:
+        dx, dy = x - truth.pose[0], y - truth.pose[1]
+        dh = math.remainder(h - truth.pose[2], 2 * math.pi)
+        lines.append(f"**estimate − truth** {math.hypot(dx, dy) * 1000:.1f} mm, h {dh:.4f} rad")
+    lines += [f"**v, ω** {state.vel[0]:.3f} m/s, {state.vel[1]:.3f} rad/s · ref {state.ref[3]:.3f}, "
+              f"{state.ref[4]:.3f} · desired {_fmt(state.vel_desired)}",
+              f"**torques** L {state.torque[0]:.4f}, R {state.torque[1]:.4f} N·m",
+              f"**θ_v** {_fmt(state.theta_v)} · **θ_ω** {_fmt(state.theta_w)}"]
+    age = "—" if state.vision_age is None else f"{state.vision_age * 1000:.0f} ms"
+    g = state.gating
+    lines.append(f"**vision age** {age} · applied {g.get('applied', 0)} · outliers rejected {g.get('outliers', 0)}"
+                 f" · too late {g.get('too_late', 0)}")
+    lp = state.loop
+    if lp:
+        lines.append(f"**loop** {lp.get('rate_hz', 0.0):.1f} Hz · lateness p50 {lp.get('lateness_p50', 0.0) * 1e3:.2f}"
+                     f" / p99 {lp.get('lateness_p99', 0.0) * 1e3:.2f} / max {lp.get('lateness_max', 0.0) * 1e3:.2f} ms"
+                     f" · overruns {int(lp.get('overruns', 0))}")
+    if events:
+        runs: list[list] = []  # consecutive events of one kind, e.g. a renewal's "accepted" × n
+        for e in events:
+            if runs and runs[-1][0] == e.kind:
+                runs[-1][1] += 1
+            else:
+                runs.append([e.kind, 1])
+        lines.append("**events** " + ", ".join(kind + (f" ×{n}" if n > 1 else "") for kind, n in runs[-4:]))
+    return "  \n".join(lines)
+
+
+def field_table(rows: Sequence[tuple[str, wire.State | None]]) -> str:
+    """The robots alive as a markdown table: robot, mode, pose."""
+    if not rows:
+        return "no robot alive on this field"
+    out = ["| robot | mode | x (m) | y (m) | h (rad) |", "|---|---|---|---|---|"]
+    for name, state in rows:
+        if state is None:
+            out.append(f"| {name} | — | | | |")
+        else:
+            x, y, h = state.pose
+            out.append(f"| {name} | {state.mode} | {x:.3f} | {y:.3f} | {h:.3f} |")
+    return "\n".join(out)
+
+
+class Panels:
+    """Every widget of the page; the app reads the inputs and wires the buttons."""
+
+    def __init__(self, server: viser.ViserServer) -> None:
+        gui = self.gui = server.gui
+        gui.configure_theme(control_width="large", dark_mode=True, show_share_button=False)
+        gui.main_panel.dock_right()
+        gui.main_panel.set_width(460)
+        self.robot = gui.add_dropdown("robot", (NO_ROBOT,), initial_value=NO_ROBOT)
+        self.answer = gui.add_markdown("**last answer** —")
+        with gui.add_folder("Steer"):
+            self.click_go = gui.add_checkbox("click to go", True,
+                                             hint="a click on the field sends setPosition there, heading below")
+            self.click_h = gui.add_number("click heading (rad)", 0.0, min=-math.pi, max=math.pi, step=0.01)
+            self.go_x = gui.add_number("go x (m)", 0.0, step=0.01)
+            self.go_y = gui.add_number("go y (m)", 0.0, step=0.01)
+            self.go_h = gui.add_number("go h (rad)", 0.0, min=-math.pi, max=math.pi, step=0.01)
+            self.go = gui.add_button("go", hint="setPosition(x, y, h) to the selected robot")
+            self.speed = gui.add_number("speed (m/s)", 0.3, min=-2.0, max=2.0, step=0.05)
+            self.angle = gui.add_slider("angle (rad)", -math.pi, math.pi, 0.01, 0.0)
+            self.drive = gui.add_checkbox("drive", False, hint="setVelocity, renewed while checked")
+            self.halt_robot = gui.add_button("halt robot", color="red")
+            self.halt_team = gui.add_button("halt team", color="red")
+            self.halt_all = gui.add_button("halt all", color="red")
+        with gui.add_folder("Robot"):
+            self.status = gui.add_markdown("no robot selected")
+            self.plot_err = _plot(gui, "tracking error", [("|e_xy| (m)", "#d6336c", "m"),
+                                                          ("e_h (rad)", "#1c7ed6", "rad")], ["m", "rad"])
+            self.plot_vel = _plot(gui, "v and ω against the reference",
+                                  [("v (m/s)", "#2f9e44", "m/s"), ("v_ref", "#8ce99a", "m/s"),
+                                   ("ω (rad/s)", "#f76707", "rad/s"), ("ω_ref", "#ffc078", "rad/s")],
+                                  ["m/s", "rad/s"])
+            self.plot_tau = _plot(gui, "wheel torques", [("τ_L (N·m)", "#7048e8", "N·m"),
+                                                         ("τ_R (N·m)", "#0c8599", "N·m")], ["N·m"])
+        gui.add_markdown(LEGEND)
+
+        field_panel = gui.add_panel()
+        with field_panel.add_tab("Field"):
+            self.table = gui.add_markdown(field_table([]))
+            with gui.add_folder("Simulated field"):
+                self.sim_note = gui.add_markdown("simulated field: not seen")
+                self.block = gui.add_button("block left wheel 1 s")
+                self.hide = gui.add_button("hide from vision 1 s")
+                self.push = gui.add_button("push 0.5 N·s")
+                self.drag = gui.add_button("cable drag 1.5 N, 5 s")
+                self.clear = gui.add_button("clear disturbances")
+            with gui.add_folder("Replay (paper Fig. 3)"):
+                self.fig3a = gui.add_button("Fig. 3A", hint="setPosition to (0, 0, 0) against a 1.5 N cable")
+                self.fig3b = gui.add_button("Fig. 3B", hint="setVelocity 0.3 m/s; left wheel held twice; vision hidden 1 s")
+                self.fig3c = gui.add_button("Fig. 3C", hint="setVelocity 0.3 m/s at 0, then 1.3 rad twice, then halt")
+                self.replay_stop = gui.add_button("stop replay")
+                self.replay_bar = gui.add_progress_bar(0.0, animated=False)
+                self.replay_text = gui.add_markdown("no replay running")
+        field_panel.dock_below(gui.main_panel)
+
+    # --- the render thread's updates -------------------------------------------------
+
+    def set_robots(self, names: Sequence[str]) -> None:
+        options = tuple(names) or (NO_ROBOT,)
+        if tuple(self.robot.options) != options:
+            current = self.robot.value
+            self.robot.options = options
+            if current in options:
+                self.robot.value = current
+
+    def show_answers(self, answers: Sequence[Answer]) -> None:
+        if not answers:
+            return
+        last = answers[-1]
+        self.answer.content = f"**last answer** (#{last.n}) {last.text}"
+
+    def show_status(self, text: str) -> None:
+        if self.status.content != text:
+            self.status.content = text
+
+    def show_table(self, text: str) -> None:
+        if self.table.content != text:
+            self.table.content = text
+
+    def show_sim(self, alive: bool) -> None:
+        text = "simulated field: **running**" if alive else "simulated field: not seen (disturbances need `racbot field`)"
+        if self.sim_note.content != text:
+            self.sim_note.content = text
+
+    def show_replay(self, status: ReplayStatus) -> None:
+        self.replay_bar.value = 100.0 * max(0.0, min(1.0, status.fraction))
+        self.replay_bar.animated = status.running
+        self.replay_text.content = (f"**{status.name}** " if status.name else "") + status.text
+
+    def show_plots(self, rows: np.ndarray) -> None:
+        """Redraw the three plots from history rows (shape (N, len(HISTORY_COLUMNS)))."""
+        if len(rows) < 2:
+            rows = np.zeros((2, len(HISTORY_COLUMNS)))
+        step = max(1, len(rows) // _PLOT_POINTS)
+        rows = rows[::-step][::-1]  # decimated from the newest, so "now" is always drawn
+        t = rows[:, _COL["t"]] - rows[-1, _COL["t"]]
+        c = lambda name: rows[:, _COL[name]]  # noqa: E731
+        self.plot_err.data = (t, c("e_xy"), c("e_h"))
+        self.plot_vel.data = (t, c("v"), c("v_ref"), c("w"), c("w_ref"))
+        self.plot_tau.data = (t, c("tau_l"), c("tau_r"))

@@ -1,0 +1,395 @@
+"""The web viewer in a real headless Chromium (Playwright), against real ``racbot`` processes.
+
+``racbot field --robots blue:0,yellow:0`` and two ``racbot robot`` run on a
+free loopback port (``harness.Network``); the viewer runs as its own process
+(``python -m racbot.client.viewer``, what ``racbot view`` runs) on a free
+HTTP port.  The browser steers blue/0 through the page and the result is
+checked in the field's ground truth (``sim/<team>/<id>/truth``) and the
+robot's state, read with a separate Zenoh session.  Every wait is on a
+condition with a deadline; every process and the browser are closed.
+The browser tests are skipped only when Chromium (or Playwright) is missing;
+three quick tests of the ellipse, the telemetry store and the replay tables
+run without them.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+
+import pytest
+
+from harness import TIMEOUT_S, Network, free_port
+from racbot.client import wire
+from racbot.client.net import NetConfig, open_session
+
+try:
+    from playwright import sync_api
+except ImportError:  # reported by the skip below
+    sync_api = None  # type: ignore[assignment]
+
+CHROMIUM = "/usr/bin/chromium"
+_NO_BROWSER = (f"no Chromium at {CHROMIUM} (CI installs the Debian package 'chromium')"
+               if not os.path.exists(CHROMIUM) else
+               "the playwright Python package is not installed" if sync_api is None else None)
+browser = pytest.mark.skipif(_NO_BROWSER is not None, reason=_NO_BROWSER or "")
+
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+VIEWPORT = {"width": 1280, "height": 800}
+PAGE_TIMEOUT_MS = 20_000
+ARRIVAL_S = 25.0
+ROBOT = "blue/0"
+ANSWER = re.compile(r"setPosition\((-?\d+\.\d+), (-?\d+\.\d+), h=(-?\d+\.\d+)\): accepted")
+
+
+class Watch:
+    """Ground truth and states of every robot, from a raw subscription, with waits on conditions."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.session = open_session(NetConfig(connect=(endpoint,)))
+        self.keys = wire.Keys()
+        self.cond = threading.Condition()
+        self.truth: dict[str, wire.Truth] = {}
+        self.states: dict[str, wire.State] = {}
+        self._subs = [self.session.declare_subscriber(self.keys.all_truth(), self._on_truth),
+                      self.session.declare_subscriber(self.keys.all_states(), self._on_state)]
+
+    def _on_truth(self, sample) -> None:
+        truth = wire.Truth.decode(sample.payload.to_bytes())
+        with self.cond:
+            self.truth[f"{truth.team}/{truth.id}"] = truth
+            self.cond.notify_all()
+
+    def _on_state(self, sample) -> None:
+        state = wire.State.decode(sample.payload.to_bytes())
+        with self.cond:
+            self.states[f"{state.team}/{state.id}"] = state
+            self.cond.notify_all()
+
+    def wait(self, predicate, timeout: float = TIMEOUT_S, what: str = "condition") -> None:
+        with self.cond:
+            if not self.cond.wait_for(predicate, timeout):
+                raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+    def at_rest_at(self, robot: str, x: float, y: float, tol_m: float = 0.01) -> bool:
+        truth = self.truth.get(robot)
+        return (truth is not None and math.hypot(truth.pose[0] - x, truth.pose[1] - y) < tol_m
+                and abs(truth.vel[0]) < 0.01)
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self.session.close()
+
+
+class ViewerProcess:
+    """``python -m racbot.client.viewer`` on a free port; ready once it prints its URL on stderr."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.port = free_port()
+        self.proc = subprocess.Popen([sys.executable, "-m", "racbot.client.viewer", "--port", str(self.port),
+                                      "--connect", endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                     text=True)
+        self.lines: list[str] = []
+        self.url: str | None = None
+        self.ready = threading.Event()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self.lines.append(line.rstrip())
+            if match := re.search(r"viewer: (http://\S+)", line):
+                self.url = match.group(1)
+                self.ready.set()
+
+    def wait_ready(self) -> str:
+        if not self.ready.wait(TIMEOUT_S):
+            raise TimeoutError(f"viewer not serving after {TIMEOUT_S} s: {self.lines[-10:]}")
+        assert self.url is not None
+        return self.url
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(10)
+        self._reader.join(10)
+        return self.proc.returncode
+
+
+@pytest.fixture(scope="module")
+def net():
+    network = Network([("blue", 0), ("yellow", 0)])
+    try:
+        yield network
+    finally:
+        network.close()
+
+
+@pytest.fixture(scope="module")
+def watch(net):
+    w = Watch(net.endpoint)
+    try:
+        w.wait(lambda: all(w.states.get(r) is not None and w.states[r].localized for r in (ROBOT, "yellow/0"))
+               and len(w.truth) == 2, what="both robots localized, both truths seen")
+        yield w
+    finally:
+        w.close()
+
+
+@pytest.fixture(scope="module")
+def viewer(net):
+    proc = ViewerProcess(net.endpoint)
+    try:
+        proc.wait_ready()
+        yield proc
+    finally:
+        rc = proc.stop()
+        assert rc == 0, (rc, proc.lines[-10:])  # SIGTERM ends the viewer cleanly
+
+
+@pytest.fixture(scope="module")
+def page(viewer, tmp_path_factory):
+    with sync_api.sync_playwright() as pw:
+        context = pw.chromium.launch_persistent_context(
+            str(tmp_path_factory.mktemp("chromium-profile")), executable_path=CHROMIUM, args=CHROMIUM_ARGS,
+            headless=True, viewport=VIEWPORT)
+        try:
+            pg = context.pages[0] if context.pages else context.new_page()
+            pg.set_default_timeout(PAGE_TIMEOUT_MS)
+            pg.goto(viewer.url)
+            yield pg
+        finally:
+            context.close()
+
+
+def answer(page) -> str:
+    """The page's "last answer" line."""
+    return page.locator("p", has_text="last answer").first.inner_text()
+
+
+def wait_answer(page, pattern: re.Pattern[str] | str, after: str | None = None) -> str:
+    """Wait until the last answer matches (and differs from ``after``: every answer is numbered); returns it."""
+    line = page.locator("p", has_text="last answer").first
+    if after is not None:
+        sync_api.expect(line).not_to_have_text(after, timeout=PAGE_TIMEOUT_MS)
+    sync_api.expect(line).to_have_text(
+        pattern if isinstance(pattern, re.Pattern) else re.compile(re.escape(pattern)), timeout=PAGE_TIMEOUT_MS)
+    return answer(page)
+
+
+def go(page, x: float, y: float, h: float) -> str:
+    """Fill x, y, h and press "go"; returns the answer line from before."""
+    page.get_by_label("go x (m)", exact=True).fill(f"{x}")
+    page.get_by_label("go y (m)", exact=True).fill(f"{y}")
+    page.get_by_label("go h (rad)", exact=True).fill(f"{h}")
+    before = answer(page)
+    page.get_by_role("button", name="go", exact=True).click()
+    return before
+
+
+def press(page, button: str) -> str:
+    """Press a button; returns the answer line from before."""
+    before = answer(page)
+    page.get_by_role("button", name=button, exact=True).click()
+    return before
+
+
+# --- without a browser: the pieces the page is drawn from ---------------------------------
+
+def test_cov_ellipse_is_the_2_sigma_ellipse_magnified():
+    from racbot.client.viewer.scene import COV_MAGNIFICATION, cov_ellipse
+
+    # σ_x = 1 mm, σ_y = 2 mm, uncorrelated: the 2σ ellipse has semi-axes 2 mm
+    # and 4 mm along x and y, drawn COV_MAGNIFICATION (10) times larger.
+    cov = (1e-6, 0.0, 0.0, 0.0, 4e-6, 0.0, 0.0, 0.0, 1e-4)
+    ring = cov_ellipse(cov)
+    assert ring is not None
+    assert abs(abs(ring[:, 0]).max() - 2e-3 * COV_MAGNIFICATION) < 1e-9
+    assert abs(abs(ring[:, 1]).max() - 4e-3 * COV_MAGNIFICATION) < 1e-4  # sampled: the tip may fall between points
+    assert cov_ellipse(()) is None  # not localized yet: nothing to draw
+
+
+def test_telemetry_keeps_300_dots_10_s_of_track_and_does_not_repeat_own_rejections():
+    from racbot.client.api import RobotRef
+    from racbot.client.viewer.model import DOTS_KEPT, WINDOW_S, Telemetry
+
+    now = [1000.0]
+    tel = Telemetry(clock=lambda: now[0], reject_grace_s=2.5)
+    ref = RobotRef("blue", 0)
+    for k in range(DOTS_KEPT + 50):
+        tel.add_frame(wire.VisionFrame(k, 0, 0.0, 0.0, (wire.Detection("blue", 0, 0.001 * k, 0.0, 0.0),)))
+    dots = tel.dots(ref)
+    assert len(dots) == DOTS_KEPT and dots[-1, 0] == 0.001 * (DOTS_KEPT + 49)  # the newest kept
+    # 20 s along x at 0.1 m/s, one state every 0.1 s: the track keeps the last 10 s (1 m).
+    for k in range(201):
+        tel.add_state(wire.State(1000.0 + 0.1 * k, "blue", 0, "velocity", (0.01 * k, 0.0, 0.0), (0.1, 0.0), None))
+    track = tel.track(ref)
+    assert abs((track[-1, 0] - track[0, 0]) - WINDOW_S * 0.1) < 0.011
+    # A rejection the viewer's own Outcome reported is not repeated; a stranger's is, after the grace.
+    tel.answer("blue/0 setPosition(...): rejected", False, seq=7)
+    tel.add_event(ref, wire.Event(now[0], "rejected", 7, "outside the field", "setPosition"))
+    tel.add_event(ref, wire.Event(now[0], "rejected", 99, "too fast", "setVelocity"))
+    now[0] += 3.0
+    tel.flush_rejections()
+    texts = [a.text for a in tel.answers_since(0)]
+    assert len(texts) == 2 and "seq=99" in texts[1] and "too fast" in texts[1]
+
+
+def test_replays_follow_the_lockstep_scenarios():
+    from racbot.client.viewer.replay import REPLAYS
+
+    fig3b = REPLAYS["Fig. 3B"]
+    assert fig3b.start == (-2.0, 0.0, 0.0) and fig3b.duration_s == 11.0
+    assert [(s.t_s, s.kind) for s in fig3b.steps] == [(0.0, "velocity"), (3.0, "block"), (5.0, "hide"),
+                                                       (7.0, "block"), (11.0, "halt")]
+    assert [round(s.values[0], 9) for s in fig3b.steps if s.kind == "block"] == [0.8, 0.8]  # seconds held
+    fig3c = [(round(s.t_s, 3), s.kind, s.values) for s in REPLAYS["Fig. 3C"].steps]
+    assert fig3c == [(0.0, "velocity", (0.3, 0.0)), (2.3, "velocity", (0.3, 1.3)), (4.3, "velocity", (0.3, 1.3)),
+                     (6.3, "halt", ())]
+    fig3a = REPLAYS["Fig. 3A"]
+    assert ("drag", 1.5) in [(s.kind, s.values[0]) for s in fig3a.steps if s.values]
+    assert ("position", (0.0, 0.0, 0.0)) in [(s.kind, s.values) for s in fig3a.steps]
+
+
+# --- in Chromium ------------------------------------------------------------------------------
+
+@browser
+def test_page_loads_and_lists_both_robots(page, watch):
+    page.wait_for_selector("canvas")
+    table = page.locator("table", has_text="robot")
+    sync_api.expect(table).to_contain_text("blue/0")
+    sync_api.expect(table).to_contain_text("yellow/0")
+    sync_api.expect(page.get_by_label("robot", exact=True)).to_have_value(ROBOT)  # the first robot is selected
+
+
+@browser
+def test_go_button_drives_blue0_there_in_ground_truth(page, watch):
+    before = go(page, -0.8, 0.6, 0.5)
+    text = wait_answer(page, "blue/0 setPosition(-0.800, 0.600, h=0.500): accepted", after=before)
+    assert "seq=" in text
+    watch.wait(lambda: watch.at_rest_at(ROBOT, -0.8, 0.6), ARRIVAL_S, "blue/0 at rest at (-0.8, 0.6)")
+    assert abs(math.remainder(watch.truth[ROBOT].pose[2] - 0.5, 2 * math.pi)) < math.radians(2)
+
+
+@browser
+def test_click_on_the_field_sends_blue0_to_the_clicked_point(page, watch):
+    from racbot.client.viewer.scene import CAMERA_FOV_RAD, FieldGeometry, top_view
+
+    # The initial camera hangs at height z over the centre looking straight
+    # down with +y up, so a world point (x, y) shows at
+    # (cx + x·k, cy − y·k) pixels with k = (canvas height / 2) / (z·tan(fov/2)).
+    aim = (-1.6, -1.1)
+    box = page.locator("canvas").first.bounding_box()
+    z = top_view(FieldGeometry())[2]
+    k = (box["height"] / 2) / (z * math.tan(CAMERA_FOV_RAD / 2))
+    before = answer(page)
+    page.mouse.click(box["x"] + box["width"] / 2 + aim[0] * k, box["y"] + box["height"] / 2 - aim[1] * k)
+    text = wait_answer(page, ANSWER, after=before)
+    match = ANSWER.search(text)
+    assert match is not None, text
+    x, y = float(match.group(1)), float(match.group(2))
+    assert math.hypot(x - aim[0], y - aim[1]) < 0.1, (x, y)  # the ray hit the field where we aimed
+    watch.wait(lambda: watch.at_rest_at(ROBOT, x, y), ARRIVAL_S, f"blue/0 at rest at the clicked ({x}, {y})")
+
+
+@browser
+def test_halt_button_halts_a_moving_robot(page, watch):
+    before = go(page, 1.2, -0.5, 0.0)
+    wait_answer(page, "blue/0 setPosition(1.200, -0.500, h=0.000): accepted", after=before)
+    watch.wait(lambda: abs(watch.truth[ROBOT].vel[0]) > 0.2, what="blue/0 moving")
+    before = press(page, "halt robot")
+    wait_answer(page, "blue/0 halt: accepted", after=before)
+    watch.wait(lambda: watch.states[ROBOT].mode == "halted", what="blue/0 halted")
+    watch.wait(lambda: abs(watch.truth[ROBOT].vel[0]) < 0.01, what="blue/0 still")
+    sync_api.expect(page.locator("code", has_text="halted").first).to_be_visible()  # the robot panel's mode
+
+
+@browser
+def test_a_rejected_go_shows_the_robots_reason(page, watch):
+    before = go(page, 20.0, 0.0, 0.0)
+    text = wait_answer(page, "rejected", after=before)
+    assert "blue/0 setPosition(20.000, 0.000, h=0.000)" in text
+    assert "outside the field" in text  # the robot's own words
+    assert watch.states[ROBOT].mode == "halted"  # it kept doing what it did
+
+
+@browser
+def test_drive_toggle_renews_set_velocity_until_switched_off(page, watch):
+    page.get_by_label("speed (m/s)", exact=True).fill("0.3")
+    before = answer(page)
+    page.get_by_label("drive", exact=True).check()
+    wait_answer(page, "blue/0 setVelocity(0.30, angle=0.00) renewed: accepted", after=before)
+    watch.wait(lambda: watch.truth[ROBOT].vel[0] > 0.2, what="blue/0 driving")
+    # 0.45 m at 0.3 m/s takes 1.5 s, three times the default ttl (0.5 s): only renewals keep it going.
+    x0 = watch.truth[ROBOT].pose[0]
+    watch.wait(lambda: watch.truth[ROBOT].pose[0] > x0 + 0.45, what="0.45 m driven")
+    assert watch.states[ROBOT].mode == "velocity" and watch.truth[ROBOT].vel[0] > 0.2
+    before = answer(page)
+    page.get_by_label("drive", exact=True).uncheck()
+    wait_answer(page, "blue/0 drive off", after=before)
+    watch.wait(lambda: watch.states[ROBOT].mode == "halted", what="blue/0 timed out and halted")
+
+
+@browser
+def test_hide_from_vision_reaches_the_simulated_field(page, watch):
+    before = press(page, "hide from vision 1 s")
+    wait_answer(page, "blue/0 disturbance hide(duration=1.0) sent to the field", after=before)
+    # The robot's newest vision sample ages while the camera does not see it (1 s).
+    ages: list[float] = []
+
+    def unseen() -> bool:
+        ages.append(watch.states[ROBOT].vision_age or 0.0)
+        return ages[-1] > 0.4
+    try:
+        watch.wait(unseen, what="blue/0 unseen for 0.4 s")
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}; largest vision age seen {max(ages):.3f} s in {len(ages)} states") from None
+    watch.wait(lambda: (watch.states[ROBOT].vision_age or 1.0) < 0.2, what="blue/0 seen again")
+
+
+@browser
+def test_fig3c_replay_runs_on_the_live_field(page, watch):
+    press(page, "Fig. 3C")
+    done = page.locator("p", has_text="Fig. 3C").filter(has_text="done")
+    sync_api.expect(done).to_be_visible(timeout=45_000)  # to the start (~3 s), then 7.6 s
+    watch.wait(lambda: watch.states[ROBOT].mode == "halted", what="blue/0 halted by the replay")
+    # Fig. 3C ends heading along its last command, 1.3 rad, halted short of the field's edge.
+    x, y, h = watch.truth[ROBOT].pose
+    assert abs(math.remainder(h - 1.3, 2 * math.pi)) < 0.15, h
+    assert -2.0 < x < 0.0 and -1.0 < y < 1.5, (x, y)
+
+
+@browser
+def test_screenshot_shows_a_drawn_field(page, watch, tmp_path):
+    import numpy as np
+    from PIL import Image
+
+    png = page.locator("canvas").first.screenshot()
+    (tmp_path / "viewer.png").write_bytes(png)
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int32)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    green = float(np.mean((g > 60) & (g > r + 25) & (g > b + 15)))
+    white = float(np.mean(np.minimum(np.minimum(r, g), b) > 200))
+    assert green > 0.4, f"only {green:.1%} of the canvas is field green"
+    assert white > 0.002, f"only {white:.2%} of the canvas is white markings"
+
+
+@browser
+def test_a_robot_that_stops_disappears_from_the_page(net, page, watch):
+    assert net.robots[("yellow", 0)].stop() == 0
+    table = page.locator("table", has_text="robot")
+    sync_api.expect(table).not_to_contain_text("yellow/0")
+    sync_api.expect(table).to_contain_text("blue/0")
