@@ -27,7 +27,7 @@ class Process:
     def __init__(self, args: Sequence[str], ready: str | None = None) -> None:
         self.args = list(args)
         self.proc = subprocess.Popen([sys.executable, "-m", "racbot.client.cli", *args],
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         self.lines: list[str] = []
         self._ready_text = ready
         self.ready = threading.Event()

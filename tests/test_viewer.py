@@ -18,14 +18,11 @@ import io
 import math
 import os
 import re
-import signal
-import subprocess
-import sys
 import threading
 
 import pytest
 
-from harness import TIMEOUT_S, Network, free_port
+from harness import TIMEOUT_S, Network, Process, free_port
 from racbot.client import wire
 from racbot.client.net import NetConfig, open_session
 
@@ -89,44 +86,17 @@ class Watch:
         self.session.close()
 
 
-class ViewerProcess:
-    """``python -m racbot.client.viewer`` on a free port; ready once it prints its URL on stderr."""
+class ViewerProcess(Process):
+    """``racbot view`` on a free port, connected to the field; ready once it prints its URL."""
 
     def __init__(self, endpoint: str) -> None:
         self.port = free_port()
-        self.proc = subprocess.Popen([sys.executable, "-m", "racbot.client.viewer", "--port", str(self.port),
-                                      "--connect", endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                     text=True)
-        self.lines: list[str] = []
-        self.url: str | None = None
-        self.ready = threading.Event()
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
+        super().__init__(["view", "--port", str(self.port), "--connect", endpoint], ready="viewer: http://")
 
-    def _read(self) -> None:
-        assert self.proc.stderr is not None
-        for line in self.proc.stderr:
-            self.lines.append(line.rstrip())
-            if match := re.search(r"viewer: (http://\S+)", line):
-                self.url = match.group(1)
-                self.ready.set()
-
-    def wait_ready(self) -> str:
-        if not self.ready.wait(TIMEOUT_S):
-            raise TimeoutError(f"viewer not serving after {TIMEOUT_S} s: {self.lines[-10:]}")
-        assert self.url is not None
-        return self.url
-
-    def stop(self) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(10)
-        self._reader.join(10)
-        return self.proc.returncode
+    @property
+    def url(self) -> str:
+        match = next(m for line in self.lines if (m := re.search(r"viewer: (http://\S+)", line)))
+        return match.group(1)
 
 
 @pytest.fixture(scope="module")
