@@ -163,7 +163,7 @@ class Controller:
         self._velocity_expires_s: float | None = None
         self._timed_out = False
         self._active_seq: int | None = None  # seq of the command being carried out, on its later events
-        self._encoder_fault_mps = _ENCODER_FAULT_FACTOR * config.limits.v_max_mps
+        self._derive()
         if initial_pose is not None:
             self.planner.hold(now_s, initial_pose)
             self._held = True
@@ -182,7 +182,17 @@ class Controller:
         for channel, angular in ((self.channel_v, False), (self.channel_w, True)):
             channel.params = _channel_params(config, angular)
             channel.adapt = config.adaptive.enabled
-        self._encoder_fault_mps = _ENCODER_FAULT_FACTOR * config.limits.v_max_mps
+        self._derive()
+
+    def _derive(self) -> None:
+        """Per-tick constants of the current config, computed once."""
+        lim = self.config.limits
+        self._mpc = self.config.robot.metres_per_count
+        self._encoder_fault_mps = _ENCODER_FAULT_FACTOR * lim.v_max_mps
+        self._v_cap = _FEEDBACK_HEADROOM * lim.v_max_mps
+        self._w_cap = _FEEDBACK_HEADROOM * lim.w_max_radps
+        self._a_cap = 2 * max(lim.a_max_mps2, lim.d_max_mps2)
+        self._alpha_cap = 2 * lim.alpha_max_radps2
 
     # -- commands -----------------------------------------------------------
 
@@ -260,8 +270,8 @@ class Controller:
         sample_dt = 0.0
         if self._counts:
             last_t, last_l, last_r = self._counts[-1]
-            d_left = (left - last_l) * robot.metres_per_count
-            d_right = (right - last_r) * robot.metres_per_count
+            d_left = (left - last_l) * self._mpc
+            d_right = (right - last_r) * self._mpc
             sample_dt = t_enc - last_t
         else:
             d_left = d_right = 0.0
@@ -322,8 +332,7 @@ class Controller:
                 self._arrived = True
                 events.append(Event(now_s, "arrived", self._active_seq, "within tolerance of the target and settled"))
 
-        lim = cfg.limits
-        v_cap, w_cap = _FEEDBACK_HEADROOM * lim.v_max_mps, _FEEDBACK_HEADROOM * lim.w_max_radps
+        v_cap, w_cap = self._v_cap, self._w_cap
         v_d = min(max(v_d, -v_cap), v_cap)
         w_d = min(max(w_d, -w_cap), w_cap)
         vd_rate, wd_rate = self._rates(v_d, w_d, ref, dt)
@@ -348,7 +357,7 @@ class Controller:
         span = t1 - t0
         if span <= 0:
             return 0.0, 0.0
-        mpc = self.config.robot.metres_per_count
+        mpc = self._mpc
         vl = (l1 - l0) * mpc / span
         vr = (r1 - r0) * mpc / span
         return (vl + vr) / 2, (vr - vl) / self.config.robot.wheel_base_m
@@ -364,9 +373,7 @@ class Controller:
         rv += k * ((cv - pv) / dt - rv)
         rw += k * ((cw - pw) / dt - rw)
         self._correction, self._correction_rate = (cv, cw), (rv, rw)
-        lim = self.config.limits
-        a_cap = 2 * max(lim.a_max_mps2, lim.d_max_mps2)
-        w_cap = 2 * lim.alpha_max_radps2
+        a_cap, w_cap = self._a_cap, self._alpha_cap
         total_v = min(max(ref.a + rv, -a_cap), a_cap)
         total_w = min(max(ref.alpha + rw, -w_cap), w_cap)
         return total_v, total_w

@@ -84,9 +84,11 @@ class RobotBody:
     _encoder_offset_right_rad: float = field(default=0.0, init=False)
     _lag_dt_s: float = field(default=-1.0, init=False, repr=False)
     _lag_k: float = field(default=1.0, init=False, repr=False)
+    _half_base_m: float = field(default=0.0, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self._rng = np.random.default_rng(self.seed)
+        self._half_base_m = self.params.half_base_m
 
     @classmethod
     def at(cls, params: RobotParams, pose: Pose, **kwargs: object) -> "RobotBody":
@@ -109,7 +111,7 @@ class RobotBody:
         p = self.params
         s = self.state
         R = p.wheel_radius_m
-        L = p.half_base_m
+        L = self._half_base_m
 
         # Motors: first-order lag towards the command, then the torque limit.
         lim = p.torque_max_nm
@@ -151,16 +153,17 @@ class RobotBody:
 
         # A blocked wheel: the impulse at that wheel that zeroes its ground
         # speed, v ∓ L w = 0, applied through the body's mass and inertia.
-        eff_inv = 1.0 / p.mass_kg + L * L / p.inertia_kgm2
         if not (effects.blocked_left or effects.blocked_right):
             pass
         elif effects.blocked_left and effects.blocked_right:
             v_new = w_new = 0.0
         elif effects.blocked_left:
+            eff_inv = 1.0 / p.mass_kg + L * L / p.inertia_kgm2
             lam = -(v_new - L * w_new) / eff_inv
             v_new += lam / p.mass_kg
             w_new -= L * lam / p.inertia_kgm2
         elif effects.blocked_right:
+            eff_inv = 1.0 / p.mass_kg + L * L / p.inertia_kgm2
             lam = -(v_new + L * w_new) / eff_inv
             v_new += lam / p.mass_kg
             w_new += L * lam / p.inertia_kgm2
