@@ -25,7 +25,7 @@ from racbot.server.controller import Controller, Event, Snapshot
 from racbot.server.geometry import Pose
 from racbot.sim.camera import Camera, CameraParams
 from racbot.sim.disturbances import Script
-from racbot.sim.robot import RobotBody
+from racbot.sim.robot import NO_EFFECTS, RobotBody
 
 ROBOT_KEY = ("blue", 0)
 
@@ -105,11 +105,13 @@ class Lockstep:
         body, camera, controller = self.body, self.camera, self.controller
         effects_at, steps_per_tick = self.script.effects, self._steps_per_tick
         next_progress = 0.0
+        scripted = bool(self.script.items)
+        next_capture = camera.next_capture_s
         for _ in range(n_steps):
             t = self._step * dt
-            pose = body.pose
-            if t >= camera.next_capture_s:
-                camera.step(t, {ROBOT_KEY: pose})
+            if t >= next_capture:
+                camera.step(t, {ROBOT_KEY: body.pose})
+                next_capture = camera.next_capture_s
             if self._step % steps_per_tick == 0:
                 vision = []
                 for frame in camera.arrived(t):
@@ -131,7 +133,7 @@ class Lockstep:
                 if progress is not None and t >= next_progress:
                     progress(t)
                     next_progress = t + 1.0
-            body.step(dt, torques, effects_at(t, dt, pose))
+            body.step(dt, torques, effects_at(t, dt, body.pose) if scripted else NO_EFFECTS)
             self._step += 1
         columns = {name: np.array(col) for name, col in zip(_TRACE_COLUMNS, zip(*rows))} if rows else \
             {name: np.zeros(0) for name in _TRACE_COLUMNS}
