@@ -18,7 +18,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 from enum import Enum
-from typing import Iterable, NamedTuple, Sequence
+from typing import Iterable, NamedTuple
 
 from racbot.server.adaptive import AdaptiveChannel, ChannelParams
 from racbot.server.allocation import wheel_torques
@@ -413,7 +413,3 @@ class Controller:
             vision_age_s=age, estimator=stats,
         )
 
-
-def commands_named(commands: Sequence[Command]) -> list[str]:
-    """The wire names of some commands (for logs and tests)."""
-    return [COMMAND_NAMES[type(c)] for c in commands]

@@ -135,6 +135,3 @@ class Script:
         out.impulse_world_ns = (ix, iy)
         return out
 
-    def blocked_windows(self) -> list[tuple[float, float]]:
-        """The windows during which any wheel is blocked (for metrics and plots)."""
-        return sorted((d.t_start_s, d.t_end_s) for d in self.items if isinstance(d, BlockedWheel))
