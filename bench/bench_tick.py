@@ -93,7 +93,7 @@ def bench_lockstep(seconds: float) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per measurement")
-    parser.add_argument("--repeats", type=int, default=3, help="lockstep repeats (median reported)")
+    parser.add_argument("--repeats", type=int, default=5, help="lockstep repeats (median reported)")
     args = parser.parse_args()
 
     rows = {}

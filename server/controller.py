@@ -39,6 +39,12 @@ class Mode(str, Enum):
     FAULT = "fault"
 
 
+# The members again as module constants, for the tick: looking a member up on an
+# Enum class costs about 0.2 µs in Python 3.11, and the tick compares modes often.
+_POSITION, _VELOCITY = Mode.POSITION, Mode.VELOCITY
+_HALTING, _HALTED, _FAULT = Mode.HALTING, Mode.HALTED, Mode.FAULT
+_INACTIVE = frozenset((Mode.IDLE, Mode.FAULT))  # no reference is tracked
+
 COMMAND_NAMES: dict[type, str] = {SetPosition: "setPosition", SetVelocity: "setVelocity", Halt: "halt"}
 
 TRANSITIONS: dict[tuple[Mode, str], Mode] = {
@@ -279,8 +285,8 @@ class Controller:
             self._counts.append((t_enc, left, right))
         jump = abs(d_left) if abs(d_left) > abs(d_right) else abs(d_right)
         allowed = self._encoder_fault_mps * max(sample_dt, dt, _ENCODER_FAULT_MIN_WINDOW_S)
-        if jump > allowed and self.mode is not Mode.FAULT:
-            self.mode = Mode.FAULT
+        if jump > allowed and self.mode is not _FAULT:
+            self.mode = _FAULT
             events.append(Event(now_s, "fault", None, f"encoder jump of {jump:.3f} m in one tick"))
             d_left = d_right = 0.0
         self.estimator.predict(now_s, d_left, d_right)
@@ -297,26 +303,26 @@ class Controller:
         for command in commands:
             events.append(self._apply(now_s, command, pose))
 
-        if (self.mode is Mode.VELOCITY and self._velocity_expires_s is not None
+        if (self.mode is _VELOCITY and self._velocity_expires_s is not None
                 and now_s >= self._velocity_expires_s):
-            self.mode = Mode.HALTING
+            self.mode = _HALTING
             self._timed_out = True
             self.planner.halt(now_s)
             events.append(Event(now_s, "timeout", self._active_seq, "setVelocity not renewed within its ttl: braking"))
-        if self.mode is Mode.VELOCITY:
+        if self.mode is _VELOCITY:
             self.planner.limit_lead(pose, _VELOCITY_LEAD_MAX_M)
         ref = self.planner.sample(now_s) if self._held else None
-        if self.mode is Mode.HALTING and self.planner.finished(now_s):
-            self.mode = Mode.HALTED
+        if self.mode is _HALTING and self.planner.finished(now_s):
+            self.mode = _HALTED
             events.append(Event(now_s, "halted", self._active_seq, "robot stopped and holds its pose"))
 
-        if ref is None or self.mode in (Mode.IDLE, Mode.FAULT):
+        if ref is None or self.mode in _INACTIVE:
             return self._idle_result(now_s, pose, ref, v_meas, w_meas, events)
 
         error = pose_error(pose, ref.pose())
         v_d, w_d = kanayama(error, ref.v, ref.w, cfg.kinematic)
         terminal = False
-        if self.mode is Mode.POSITION and self._target is not None and self.planner.finished(now_s):
+        if self.mode is _POSITION and self._target is not None and self.planner.finished(now_s):
             if self._path_end_s is None:
                 self._path_end_s = now_s
             blend = min(1.0, (now_s - self._path_end_s) / cfg.kinematic.blend_time_s)

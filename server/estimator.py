@@ -96,13 +96,15 @@ class EstimatorStats:
 class _Tick:
     """Wheel travel over (t0_s, t_s], the posterior at t_s, frames captured in [t_s, next tick)."""
 
-    __slots__ = ("t0_s", "t_s", "dd_m", "dh_rad", "state", "frames")
+    __slots__ = ("t0_s", "t_s", "dd_m", "dh_rad", "var_d", "var_h", "state", "frames")
 
-    def __init__(self, t0_s: float, t_s: float, dd_m: float, dh_rad: float, state: _State | None) -> None:
+    def __init__(self, t0_s: float, t_s: float, dd_m: float, dh_rad: float, var: tuple[float, float],
+                 state: _State | None) -> None:
         self.t0_s = t0_s
         self.t_s = t_s
         self.dd_m = dd_m
         self.dh_rad = dh_rad
+        self.var_d, self.var_h = var  # the travel's noise M, computed once
         self.state = state  # None before initialisation
         self.frames: list[_Frame] = []
 
@@ -115,22 +117,27 @@ def _frame_time(frame: _Frame) -> float:
     return frame[0]
 
 
-def _odometry_step(s: _State, dd: float, dh: float, noise: tuple[float, ...]) -> _State:
-    """One prediction a(x, u) with u = (Δd, Δh) and P = F P Fᵀ + G M Gᵀ, in plain floats."""
+def _travel_noise(dd: float, dh: float, noise: tuple[float, ...]) -> tuple[float, float]:
+    """M = diag(Var Δd, Var Δh) of a travel u = (Δd, Δh): it depends on u alone, not on the state."""
+    k_d, floor_m, k_h, k_dh, floor_rad, wheel_var, b, b2 = noise
+    add = dd if dd >= 0.0 else -dd
+    adh = dh if dh >= 0.0 else -dh
+    sigma_d = k_d * add + floor_m
+    sigma_h = k_h * adh + k_dh * add + floor_rad
+    # Each wheel's travel is also a random walk of variance wheel_var per metre;
+    # |d_l| + |d_r| = max(2|Δd|, b|Δh|).  Var Δd = (v_l + v_r)/4, Var Δh = (v_l + v_r)/b².
+    rolled = wheel_var * (2.0 * add if 2.0 * add >= b * adh else b * adh)
+    return sigma_d * sigma_d + 0.25 * rolled, sigma_h * sigma_h + rolled / b2
+
+
+def _odometry_step(s: _State, dd: float, dh: float, md: float, mh: float) -> _State:
+    """One prediction a(x, u) with u = (Δd, Δh) and P = F P Fᵀ + G M Gᵀ, M = diag(md, mh), in plain floats."""
     x, y, h, pxx, pxy, pxh, pyy, pyh, phh = s
-    k_d, floor_m, k_h, k_dh, floor_rad, wheel_var, b = noise
     theta = h + 0.5 * dh  # midpoint heading of the tick
     c = math.cos(theta)
     sn = math.sin(theta)
     fx = -dd * sn  # F = I except F[X, H] = ∂x'/∂h and F[Y, H] = ∂y'/∂h
     fy = dd * c
-    sigma_d = k_d * abs(dd) + floor_m
-    sigma_h = k_h * abs(dh) + k_dh * abs(dd) + floor_rad
-    # Each wheel's travel is also a random walk of variance wheel_var per metre;
-    # |d_l| + |d_r| = max(2|Δd|, b|Δh|).  Var Δd = (v_l + v_r)/4, Var Δh = (v_l + v_r)/b².
-    rolled = wheel_var * max(2.0 * abs(dd), b * abs(dh))
-    md = sigma_d * sigma_d + 0.25 * rolled
-    mh = sigma_h * sigma_h + rolled / (b * b)
     gx = -0.5 * dd * sn  # G = [[c, gx], [sn, gy], [0, 1]]
     gy = 0.5 * dd * c
     nxh = pxh + fx * phh
@@ -178,7 +185,7 @@ class PoseEstimator:
         self._b = robot.wheel_base_m
         self._noise = (params.odo_k_d, params.odo_floor_m, params.odo_k_h,
                        params.odo_k_dh_radpm, params.odo_floor_rad,
-                       params.odo_wheel_var_m2pm, robot.wheel_base_m)
+                       params.odo_wheel_var_m2pm, robot.wheel_base_m, robot.wheel_base_m ** 2)
         self._R = np.diag([params.vision_sigma_m ** 2, params.vision_sigma_m ** 2, params.vision_sigma_rad ** 2])
         self._ekf = ExtendedKalmanFilter(dim_x=3, dim_z=3)
         self._history: deque[_Tick] = deque()
@@ -234,11 +241,15 @@ class PoseEstimator:
         t = now_s if now_s > self._last_tick_s else self._last_tick_s
         if hist and hist[-1].t_s > t:
             t = hist[-1].t_s
-        tick = _Tick(self._last_tick_s, t, 0.5 * (d_left_m + d_right_m), (d_right_m - d_left_m) / self._b, None)
+        dd, dh = 0.5 * (d_left_m + d_right_m), (d_right_m - d_left_m) / self._b
+        tick = _Tick(self._last_tick_s, t, dd, dh, _travel_noise(dd, dh, self._noise), None)
         self._last_tick_s = t
         if self._initialized:
             prev = hist[-1]
-            tick.state = self._live = self._advance(prev.state, prev.t_s, prev.frames, tick)  # type: ignore[arg-type]
+            if prev.frames or prev.t_s != tick.t0_s:
+                tick.state = self._live = self._advance(prev.state, prev.t_s, prev.frames, tick)  # type: ignore[arg-type]
+            else:  # the common case: a whole tick of travel, no frame inside it
+                tick.state = self._live = _odometry_step(prev.state, dd, dh, tick.var_d, tick.var_h)  # type: ignore[arg-type]
         hist.append(tick)
         horizon = t - self._p.history_s
         while len(hist) > 1 and hist[1].t_s <= horizon:
@@ -275,13 +286,12 @@ class PoseEstimator:
             self._accept(t_c)
             return VisionOutcome.RESET
         bisect.insort_right(entry.frames, frame, key=_frame_time)
-        noise = self._noise
         for k in range(j + 1, len(hist)):  # re-predict every later tick from the corrected state
             tick = hist[k]
             tick.state = s
             nxt = hist[k + 1] if k + 1 < len(hist) else None
             if nxt is not None and not tick.frames and nxt.t0_s == tick.t_s:
-                s = _odometry_step(s, nxt.dd_m, nxt.dh_rad, noise)  # fast path: a whole tick, no frame
+                s = _odometry_step(s, nxt.dd_m, nxt.dh_rad, nxt.var_d, nxt.var_h)  # fast path: a whole tick, no frame
             else:
                 s = self._advance(s, tick.t_s, tick.frames, nxt)  # type: ignore[assignment]
         self._live = s
@@ -321,7 +331,7 @@ class PoseEstimator:
         """Start the filter at ``state`` at time ``t_s``; carry it through the recorded later ticks."""
         hist = self._history
         later = list(islice(hist, bisect.bisect_right(hist, t_s, key=_tick_time), None))
-        base = _Tick(t_s, t_s, 0.0, 0.0, state)
+        base = _Tick(t_s, t_s, 0.0, 0.0, _travel_noise(0.0, 0.0, self._noise), state)
         hist.clear()
         hist.append(base)
         prev, s = base, state
@@ -353,18 +363,24 @@ class PoseEstimator:
                     return None
             return s
         span = tick.t_s - tick.t0_s
-        dd, dh = tick.dd_m, tick.dh_rad
         cursor = t_a
         for f in frames:
             if span > 0.0 and f[0] > cursor:
                 share = (f[0] - cursor) / span
-                s = _odometry_step(s, dd * share, dh * share, self._noise)
+                s = self._part_of(s, tick, share)
                 cursor = f[0]
             s = self._fuse(s, f, gate=f is new)  # type: ignore[assignment]
             if s is None:
                 return None
         share = (tick.t_s - cursor) / span if span > 0.0 else 1.0
-        return _odometry_step(s, dd * share, dh * share, self._noise)
+        return self._part_of(s, tick, share)
+
+    def _part_of(self, s: _State, tick: _Tick, share: float) -> _State:
+        """Predict over ``share`` of the tick's travel (wheel speeds constant within a tick)."""
+        if share == 1.0:
+            return _odometry_step(s, tick.dd_m, tick.dh_rad, tick.var_d, tick.var_h)
+        dd, dh = tick.dd_m * share, tick.dh_rad * share
+        return _odometry_step(s, dd, dh, *_travel_noise(dd, dh, self._noise))
 
     def _fuse(self, s: _State, frame: _Frame, gate: bool) -> _State | None:
         """The filterpy vision update; with ``gate``, None if d² = νᵀ S⁻¹ ν exceeds gate_chi2."""
@@ -378,6 +394,6 @@ class PoseEstimator:
             d2 = float((ekf.y.T @ ekf.SI @ ekf.y).item())
             if d2 > self._p.gate_chi2:
                 return None
-        x, p = ekf.x, ekf.P
-        return (float(x[0, 0]), float(x[1, 0]), wrap_angle(float(x[2, 0])),
-                float(p[0, 0]), float(p[0, 1]), float(p[0, 2]), float(p[1, 1]), float(p[1, 2]), float(p[2, 2]))
+        x, y, h = ekf.x.ravel().tolist()
+        pxx, pxy, pxh, _, pyy, pyh, _, _, phh = ekf.P.ravel().tolist()
+        return (x, y, wrap_angle(h), pxx, pxy, pxh, pyy, pyh, phh)

@@ -194,30 +194,31 @@ class Camera:
         # (is-outlier, jump length, jump direction).
         drop_u = self._rng.random()
         jitter_n = self._rng.standard_normal()
-        normals = self._rng.standard_normal((n, 3))
-        uniforms = self._rng.random((n, 3))
+        normals = self._rng.standard_normal((n, 3)).tolist()
+        uniforms = self._rng.random((n, 3)).tolist()
         self._captured += 1
         if drop_u < p.drop_probability:
             self._dropped += 1
             return
         detections: list[Detection] = []
+        occlusions = self._occlusions
         for (key, pose), nrm, uni in zip(true_poses.items(), normals, uniforms):
-            if self._is_occluded(key, t_capture_s):
+            if occlusions and self._is_occluded(key, t_capture_s):
                 self._occluded += 1
                 continue
-            h = pose.h + p.sigma_rad * float(nrm[2])
+            h = pose.h + p.sigma_rad * nrm[2]
             if not -math.pi < h <= math.pi:
                 h = wrap_angle(h)
             outlier = bool(uni[0] < p.outlier_probability)
             if outlier:
-                length = p.outlier_min_m + (p.outlier_max_m - p.outlier_min_m) * float(uni[1])
-                angle = 2.0 * math.pi * float(uni[2])
+                length = p.outlier_min_m + (p.outlier_max_m - p.outlier_min_m) * uni[1]
+                angle = 2.0 * math.pi * uni[2]
                 x = pose.x + length * math.cos(angle)
                 y = pose.y + length * math.sin(angle)
                 self._outliers += 1
             else:
-                x = pose.x + p.sigma_m * float(nrm[0])
-                y = pose.y + p.sigma_m * float(nrm[1])
+                x = pose.x + p.sigma_m * nrm[0]
+                y = pose.y + p.sigma_m * nrm[1]
             detections.append(Detection(key, x, y, h, outlier))
         self._detections += len(detections)
         delay_s = max(0.0, p.latency_s + p.jitter_s * jitter_n)

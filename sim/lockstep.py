@@ -14,6 +14,8 @@ plus the vision samples and the controller's events.
 
 from __future__ import annotations
 
+import math
+from array import array
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -21,11 +23,11 @@ import numpy as np
 
 from racbot.server.commands import Command
 from racbot.server.config import ControllerConfig, RobotParams
-from racbot.server.controller import Controller, Event, Snapshot
+from racbot.server.controller import Controller, Event, Mode, Snapshot
 from racbot.server.geometry import Pose
 from racbot.sim.camera import Camera, CameraParams
 from racbot.sim.disturbances import Script
-from racbot.sim.robot import NO_EFFECTS, RobotBody
+from racbot.sim.robot import NO_EFFECTS, BodyState, RobotBody
 
 ROBOT_KEY = ("blue", 0)
 
@@ -36,6 +38,8 @@ _TRACE_COLUMNS = (
     "theta_v1", "theta_v2", "theta_v3", "theta_w1", "theta_w2", "theta_w3",
     "sigma_xy", "terminal",
 )
+_NO_ESTIMATE = (math.nan, math.nan, math.nan)
+_MODE_NAMES = {mode: mode.value for mode in Mode}  # cheaper than ``.value`` every tick
 
 
 @dataclass
@@ -97,7 +101,7 @@ class Lockstep:
         """Run for ``duration_s`` of simulated time and return the trace."""
         dt = 1.0 / self.physics_rate_hz
         n_steps = int(round(duration_s * self.physics_rate_hz))
-        rows: list[tuple[float, ...]] = []
+        rows = array("d")  # the trace, row after row of len(_TRACE_COLUMNS) floats
         modes: list[str] = []
         vision_rows: list[tuple[float, float, float, float, float]] = []
         events: list[Event] = []
@@ -107,50 +111,55 @@ class Lockstep:
         next_progress = 0.0
         scripted = bool(self.script.items)
         next_capture = camera.next_capture_s
-        for _ in range(n_steps):
-            t = self._step * dt
-            if t >= next_capture:
-                camera.step(t, {ROBOT_KEY: body.pose})
-                next_capture = camera.next_capture_s
-            if self._step % steps_per_tick == 0:
-                vision = []
-                for frame in camera.arrived(t):
-                    for det in frame.detections:
-                        if det.key == ROBOT_KEY:
-                            vision.append(frame.pose_of(ROBOT_KEY))
-                            vision_rows.append((frame.t_capture_s, det.x, det.y, det.h, float(det.outlier)))
-                due = []
-                while self._commands and self._commands[0][0] <= t + 1e-12:
-                    due.append(self._commands.pop(0)[1])
-                result = controller.tick(t, body.encoder_counts, vision, due)
-                torques = (result.torque_left_nm, result.torque_right_nm)
-                events.extend(result.events)
-                snap = result.snapshot
-                rows.append(_row(t, body, snap))
-                modes.append(snap.mode.value)
-                if on_tick is not None:
-                    on_tick(snap)
-                if progress is not None and t >= next_progress:
-                    progress(t)
-                    next_progress = t + 1.0
-            body.step(dt, torques, effects_at(t, dt, body.pose) if scripted else NO_EFFECTS)
-            self._step += 1
-        columns = {name: np.array(col) for name, col in zip(_TRACE_COLUMNS, zip(*rows))} if rows else \
-            {name: np.zeros(0) for name in _TRACE_COLUMNS}
+        commands = self._commands
+        step, end = self._step, self._step + n_steps
+        try:
+            while step < end:
+                t = step * dt
+                if t >= next_capture:
+                    camera.step(t, {ROBOT_KEY: body.pose})
+                    next_capture = camera.next_capture_s
+                if step % steps_per_tick == 0:
+                    vision = []
+                    for frame in camera.arrived(t):
+                        for det in frame.detections:
+                            if det.key == ROBOT_KEY:
+                                vision.append(frame.pose_of(ROBOT_KEY))
+                                vision_rows.append((frame.t_capture_s, det.x, det.y, det.h, float(det.outlier)))
+                    due = []
+                    while commands and commands[0][0] <= t + 1e-12:
+                        due.append(commands.pop(0)[1])
+                    result = controller.tick(t, body.encoder_counts, vision, due)
+                    torques = (result.torque_left_nm, result.torque_right_nm)
+                    if result.events:
+                        events.extend(result.events)
+                    snap = result.snapshot
+                    rows.extend(_row(t, body.state, snap))
+                    modes.append(_MODE_NAMES[snap.mode])
+                    if on_tick is not None:
+                        on_tick(snap)
+                    if progress is not None and t >= next_progress:
+                        progress(t)
+                        next_progress = t + 1.0
+                body.step(dt, torques, effects_at(t, dt, body.pose) if scripted else NO_EFFECTS)
+                step += 1
+        finally:
+            self._step = step
+        table = np.ascontiguousarray(np.frombuffer(rows, dtype=float).reshape(-1, len(_TRACE_COLUMNS)).T)
+        columns = dict(zip(_TRACE_COLUMNS, table))
         vision = np.array(vision_rows) if vision_rows else np.zeros((0, 5))
         return Trace(columns, modes, vision, events)
 
 
-def _row(t: float, body: RobotBody, snap: Snapshot) -> tuple[float, ...]:
-    s = body.state
+def _row(t: float, s: BodyState, snap: Snapshot) -> tuple[float, ...]:
     ref = snap.reference
     cov = snap.covariance
-    est = snap.pose if snap.localized else (np.nan, np.nan, np.nan)
+    est = snap.pose if snap.localized else _NO_ESTIMATE
     return (
         t, s.x, s.y, s.h, s.v, s.w,
         *est, ref.x, ref.y, ref.h, ref.v, ref.w,
         snap.v_mps, snap.w_radps, snap.v_desired_mps, snap.w_desired_radps,
         snap.torque_left_nm, snap.torque_right_nm, snap.saturation,
         *snap.theta_v, *snap.theta_w,
-        float(np.sqrt(max(cov[0] + cov[4], 0.0) / 2)) if cov else np.nan, float(snap.terminal),
+        math.sqrt(max(cov[0] + cov[4], 0.0) / 2) if cov else math.nan, float(snap.terminal),
     )

@@ -84,11 +84,13 @@ class RobotBody:
     _encoder_offset_right_rad: float = field(default=0.0, init=False)
     _lag_dt_s: float = field(default=-1.0, init=False, repr=False)
     _lag_k: float = field(default=1.0, init=False, repr=False)
-    _half_base_m: float = field(default=0.0, init=False, repr=False)
+    _consts: tuple[float, ...] = field(default=(), init=False, repr=False)
 
     def __post_init__(self) -> None:
         self._rng = np.random.default_rng(self.seed)
-        self._half_base_m = self.params.half_base_m
+        p = self.params
+        self._consts = (p.wheel_radius_m, p.half_base_m, p.torque_max_nm, p.mass_kg, p.inertia_kgm2,
+                        p.viscous_linear_nspm, p.viscous_angular_nmsprad, p.coulomb_force_n, p.coulomb_moment_nm)
 
     @classmethod
     def at(cls, params: RobotParams, pose: Pose, **kwargs: object) -> "RobotBody":
@@ -108,13 +110,11 @@ class RobotBody:
                 math.floor((s.wheel_right_rad + self._encoder_offset_right_rad) * scale))
 
     def step(self, dt_s: float, torque_cmd: tuple[float, float], effects: Effects = NO_EFFECTS) -> None:
-        p = self.params
         s = self.state
-        R = p.wheel_radius_m
-        L = self._half_base_m
+        R, L, lim, m, inertia, c_v, c_w, f_coulomb, m_coulomb = self._consts
+        disturbed = effects is not NO_EFFECTS
 
         # Motors: first-order lag towards the command, then the torque limit.
-        lim = p.torque_max_nm
         cmd_l, cmd_r = torque_cmd
         if not -lim <= cmd_l <= lim:
             cmd_l = lim if cmd_l > 0 else -lim
@@ -122,51 +122,32 @@ class RobotBody:
             cmd_r = lim if cmd_r > 0 else -lim
         if dt_s != self._lag_dt_s:
             self._lag_dt_s = dt_s
-            self._lag_k = 1.0 if p.motor_time_constant_s == 0 else 1.0 - math.exp(-dt_s / p.motor_time_constant_s)
+            tau_m = self.params.motor_time_constant_s
+            self._lag_k = 1.0 if tau_m == 0 else 1.0 - math.exp(-dt_s / tau_m)
         k = self._lag_k
         s.torque_left += (cmd_l - s.torque_left) * k
         s.torque_right += (cmd_r - s.torque_right) * k
 
         # Wheel forces on the ground; a slipping wheel transmits less.
-        f_l = s.torque_left / R * (1.0 - effects.slip_left)
-        f_r = s.torque_right / R * (1.0 - effects.slip_right)
+        f_l = s.torque_left / R
+        f_r = s.torque_right / R
         ch, sh = math.cos(s.h), math.sin(s.h)
-        fx, fy = effects.force_world_n
-        force = f_l + f_r + fx * ch + fy * sh - p.viscous_linear_nspm * s.v
-        moment = L * (f_r - f_l) - p.viscous_angular_nmsprad * s.w
+        force = f_l + f_r
+        if disturbed:
+            f_l *= 1.0 - effects.slip_left
+            f_r *= 1.0 - effects.slip_right
+            fx, fy = effects.force_world_n
+            force = f_l + f_r + fx * ch + fy * sh
+        force -= c_v * s.v
+        moment = L * (f_r - f_l) - c_w * s.w
 
-        v_new = s.v + force / p.mass_kg * dt_s
-        w_new = s.w + moment / p.inertia_kgm2 * dt_s
-        v_new = _coulomb(v_new, p.coulomb_force_n / p.mass_kg * dt_s)
-        w_new = _coulomb(w_new, p.coulomb_moment_nm / p.inertia_kgm2 * dt_s)
-
-        # Impulses (pushes): the forward part and the moment change (v, w);
-        # the sideways part makes the robot skid.
-        ix, iy = effects.impulse_world_ns
+        v_new = _coulomb(s.v + force / m * dt_s, f_coulomb / m * dt_s)
+        w_new = _coulomb(s.w + moment / inertia * dt_s, m_coulomb / inertia * dt_s)
         u_new = s.u
-        if ix or iy or effects.angular_impulse_nms:
-            v_new += (ix * ch + iy * sh) / p.mass_kg
-            u_new += (-ix * sh + iy * ch) / p.mass_kg
-            w_new += effects.angular_impulse_nms / p.inertia_kgm2
+        if disturbed:
+            v_new, w_new, u_new = self._disturb(effects, v_new, w_new, u_new, ch, sh)
         if u_new:
             u_new *= math.exp(-dt_s / self.skid_time_s)
-
-        # A blocked wheel: the impulse at that wheel that zeroes its ground
-        # speed, v ∓ L w = 0, applied through the body's mass and inertia.
-        if not (effects.blocked_left or effects.blocked_right):
-            pass
-        elif effects.blocked_left and effects.blocked_right:
-            v_new = w_new = 0.0
-        elif effects.blocked_left:
-            eff_inv = 1.0 / p.mass_kg + L * L / p.inertia_kgm2
-            lam = -(v_new - L * w_new) / eff_inv
-            v_new += lam / p.mass_kg
-            w_new -= L * lam / p.inertia_kgm2
-        elif effects.blocked_right:
-            eff_inv = 1.0 / p.mass_kg + L * L / p.inertia_kgm2
-            lam = -(v_new + L * w_new) / eff_inv
-            v_new += lam / p.mass_kg
-            w_new += L * lam / p.inertia_kgm2
 
         # Pose: exact arc for (v, w) over the step, plus the skid.
         dh = w_new * dt_s
@@ -178,18 +159,45 @@ class RobotBody:
         dy_body += u_new * dt_s
         s.x += dx_body * ch - dy_body * sh
         s.y += dx_body * sh + dy_body * ch
-        s.h = wrap_angle(s.h + dh)
+        h = s.h + dh
+        s.h = h if -math.pi < h <= math.pi else wrap_angle(h)
         s.v, s.w, s.u = v_new, w_new, u_new
 
         # Wheels: ground travel of each wheel, faster when slipping.
-        travel_l = 0.0 if effects.blocked_left else (v_new - L * w_new) * dt_s / (1.0 - effects.slip_left)
-        travel_r = 0.0 if effects.blocked_right else (v_new + L * w_new) * dt_s / (1.0 - effects.slip_right)
+        travel_l = (v_new - L * w_new) * dt_s
+        travel_r = (v_new + L * w_new) * dt_s
+        if disturbed:
+            travel_l = 0.0 if effects.blocked_left else travel_l / (1.0 - effects.slip_left)
+            travel_r = 0.0 if effects.blocked_right else travel_r / (1.0 - effects.slip_right)
         s.wheel_left_rad += travel_l / R
         s.wheel_right_rad += travel_r / R
         if self.odometry_noise_m2pm > 0.0:
             sd = math.sqrt(self.odometry_noise_m2pm)
             self._encoder_offset_left_rad += sd * math.sqrt(abs(travel_l)) * self._rng.standard_normal() / R
             self._encoder_offset_right_rad += sd * math.sqrt(abs(travel_r)) * self._rng.standard_normal() / R
+
+    def _disturb(self, effects: Effects, v: float, w: float, u: float, ch: float, sh: float
+                 ) -> tuple[float, float, float]:
+        """Pushes and blocked wheels: the new (v, w, u) after this step's impulses."""
+        _, L, _, m, inertia, *_ = self._consts
+        # Impulses (pushes): the forward part and the moment change (v, w);
+        # the sideways part makes the robot skid.
+        ix, iy = effects.impulse_world_ns
+        if ix or iy or effects.angular_impulse_nms:
+            v += (ix * ch + iy * sh) / m
+            u += (-ix * sh + iy * ch) / m
+            w += effects.angular_impulse_nms / inertia
+        # A blocked wheel: the impulse at that wheel that zeroes its ground
+        # speed, v ∓ L w = 0, applied through the body's mass and inertia.
+        if effects.blocked_left and effects.blocked_right:
+            return 0.0, 0.0, u
+        if effects.blocked_left or effects.blocked_right:
+            side = -1.0 if effects.blocked_left else 1.0  # the blocked wheel's ground speed is v + side·L·w
+            eff_inv = 1.0 / m + L * L / inertia
+            lam = -(v + side * L * w) / eff_inv
+            v += lam / m
+            w += side * L * lam / inertia
+        return v, w, u
 
 
 def _coulomb(speed: float, dv: float) -> float:
