@@ -2,8 +2,9 @@
 
 ``FieldSim`` is the sans-clock core.  State: one :class:`RobotBody` (the
 *true* robot) and one disturbance :class:`Script` per robot key ``(team,
-id)``, the latest commanded torques, one shared :class:`Camera` and the
-physics step count.  Inputs: ``set_torque(key, left, right)`` (N·m),
+id)``, the latest commanded torques (or braking, after ``brake(key)``), one
+shared :class:`Camera` and the physics step count.  Inputs:
+``set_torque(key, left, right)`` (N·m), ``brake(key)``,
 ``disturb(msg, now_s)`` and ``advance(now_s)``, which steps every body at
 ``physics_rate_hz`` (fixed 1 ms substeps) from the last time to ``now_s``,
 catching up at most ``max_catch_up_s`` and counting the rest in
@@ -19,6 +20,10 @@ Time starts at 0 s; nothing here reads a clock or touches the network.
     sim/<team>/<id>/torque --> [FieldSim, advanced every 2 ms] --> sim/<team>/<id>/encoder  (every wake)
     sim/disturb ---(bounded queue)-->        |                 --> sim/<team>/<id>/truth    (50 Hz)
                                               `--------------> --> vision/<camera>          (as frames arrive)
+
+Torques hold until replaced, but the node is also the robots' motor
+drivers: a robot whose torques stop for ``torque_timeout_s`` (its process died
+or hangs) is braked to a stop, and held, until torques resume.
 
 Its clock is ``time.time()``: sim time ``t`` is UNIX time ``t0 + t``, so
 every stamp on the wire is UNIX seconds as the protocol says.  Wakes are
@@ -50,6 +55,7 @@ from racbot.sim.robot import RobotBody
 
 RobotKey = tuple[str, int]
 
+TORQUE_TIMEOUT_S = 0.1  # the motor drivers brake after this long without a torque (50 ticks at 500 Hz)
 FORMATION_SPACING_M = 0.5  # between neighbours in a column, and between columns
 FORMATION_X_M = 1.5  # |x| of each team's first column
 FORMATION_COLUMN_SIZE = 9  # |y| <= 2 m: well inside the 6 m wide field
@@ -134,6 +140,7 @@ class FieldSim:
         self.scripts = {key: Script((scripts or {}).get(key, Script()).items) for key in self.keys}
         self.camera = Camera(camera_params or CameraParams(), seed=seed)
         self.torques: dict[RobotKey, tuple[float, float]] = {key: (0.0, 0.0) for key in self.keys}
+        self.braking: set[RobotKey] = set()  # robots whose motor drivers hold the wheels still
         self.dt_s = 1.0 / physics_rate_hz
         self._rate_hz = physics_rate_hz
         self._max_catch_up_steps = max(1, round(max_catch_up_s * physics_rate_hz))
@@ -163,6 +170,12 @@ class FieldSim:
         if not (math.isfinite(left_nm) and math.isfinite(right_nm)):
             raise ValueError(f"set_torque {key}: torques must be finite, got {left_nm!r}, {right_nm!r}")
         self.torques[key] = (float(left_nm), float(right_nm))
+        self.braking.discard(key)
+
+    def brake(self, key: RobotKey) -> None:
+        """Stop one robot's wheels from now on, as its motor drivers would (until the next ``set_torque``)."""
+        self._body(key)
+        self.braking.add(key)
 
     def encoder(self, key: RobotKey) -> tuple[int, int]:
         """Whole (left, right) encoder counts since the field started."""
@@ -185,12 +198,14 @@ class FieldSim:
             return
         skip = max(0, steps - self._max_catch_up_steps)
         dt, camera = self.dt_s, self.camera
-        items = [(body, self.scripts[key], self.torques[key]) for key, body in self.bodies.items()]
+        items = [(body, self.scripts[key], None if key in self.braking else self.torques[key])
+                 for key, body in self.bodies.items()]
         for _ in range(steps - skip):
             t = self._step * dt
             if t >= camera.next_capture_s:
                 camera.step(t, self._camera_poses())
-            for body, script, torque in items:
+            for body, script, commanded in items:
+                torque = body.holding_torques() if commanded is None else commanded
                 if script.items:
                     body.step(dt, torque, script.effects(t, dt, body.pose))
                 else:
@@ -271,6 +286,7 @@ class NodeStats:
     skipped_s: float  # sim time not simulated because the loop fell behind
     frames_sent: int
     frames_lost: int  # frames in flight when a skip restarted the camera
+    watchdog_trips: int  # times a robot's torques stopped for torque_timeout_s and its wheels were braked
 
 
 class FieldNode:
@@ -280,7 +296,7 @@ class FieldNode:
                  vision_latency_s: float | None = None, vision_noise_m: float | None = None,
                  camera_params: CameraParams | None = None, robot_params: RobotParams | None = None,
                  poses: Mapping[RobotKey, Pose] | None = None, wake_period_s: float = 0.002,
-                 truth_rate_hz: float = 50.0, disturb_queue: int = 64,
+                 truth_rate_hz: float = 50.0, disturb_queue: int = 64, torque_timeout_s: float = TORQUE_TIMEOUT_S,
                  clock: Callable[[], float] = time.time) -> None:
         camera = dataclasses.replace(camera_params or CameraParams(), rate_hz=vision_rate_hz)
         if vision_latency_s is not None:
@@ -295,8 +311,14 @@ class FieldNode:
         self.robots = self.sim.keys
         self._period_s, self._truth_period_s, self._clock = wake_period_s, 1.0 / truth_rate_hz, clock
         self._lock = threading.Lock()
+        if not torque_timeout_s > 0:
+            raise ValueError(f"torque_timeout_s must be > 0 s, got {torque_timeout_s!r}")
+        self._torque_timeout_s = torque_timeout_s
         # Every key present from the start: callbacks replace values, never resize the dict.
-        self._torques: dict[RobotKey, tuple[float, float]] = {key: (0.0, 0.0) for key in self.robots}
+        # (left N·m, right N·m, time.monotonic() of receipt); never received: -inf.
+        self._torques: dict[RobotKey, tuple[float, float, float]] = {
+            key: (0.0, 0.0, -math.inf) for key in self.robots}
+        self._trips = 0
         self._disturbs: queue.Queue[wire.Disturb] = queue.Queue(maxsize=disturb_queue)
         self._bad = self._dropped = self._wakes = self._overruns = self._frames = 0
         self._closing = threading.Event()
@@ -328,7 +350,7 @@ class FieldNode:
         def on_torque(sample) -> None:  # a Zenoh thread: never raise
             try:
                 tq = wire.Torque.decode(sample.payload.to_bytes())
-                self._torques[key] = (tq.left, tq.right)  # one atomic store; the loop reads the newest
+                self._torques[key] = (tq.left, tq.right, time.monotonic())  # one atomic store; the loop reads the newest
             except Exception:
                 self._count_bad()
         return on_torque
@@ -350,7 +372,7 @@ class FieldNode:
     def stats(self) -> NodeStats:
         with self._lock:
             return NodeStats(self._wakes, self._overruns, self._bad, self._dropped, self.sim.skipped_s, self._frames,
-                             self.sim.frames_lost)
+                             self.sim.frames_lost, self._trips)
 
     def run(self, stop: threading.Event) -> None:
         """Serve the field until ``stop`` is set (or ``close()`` is called)."""
@@ -371,8 +393,7 @@ class FieldNode:
             if now_unix - self.t0_unix < sim.now_s:  # the wall clock stepped back
                 self.t0_unix = now_unix - sim.now_s
             now_s = now_unix - self.t0_unix
-            for key, (left, right) in self._torques.items():
-                sim.set_torque(key, left, right)
+            self._apply_torques(time.monotonic())
             while True:
                 try:
                     msg = self._disturbs.get_nowait()
@@ -410,6 +431,22 @@ class FieldNode:
             else:
                 time.sleep(max(0.0, -lag))
 
+    def _apply_torques(self, now_mono: float) -> None:
+        """The motor drivers' watchdog: fresh torques drive the wheels, stale ones brake them."""
+        sim, timeout = self.sim, self._torque_timeout_s
+        for key, (left, right, received) in self._torques.items():
+            if now_mono - received <= timeout:
+                if key in sim.braking and received > -math.inf:
+                    print(f"field: {key[0]}/{key[1]} torques resumed", file=sys.stderr, flush=True)
+                sim.set_torque(key, left, right)
+            elif key not in sim.braking:
+                sim.brake(key)
+                if received > -math.inf:
+                    with self._lock:
+                        self._trips += 1
+                    print(f"field: {key[0]}/{key[1]} sent no torque for {timeout * 1e3:.0f} ms: "
+                          "its wheels are braked until torques resume", file=sys.stderr, flush=True)
+
     def close(self) -> None:
         """Stop ``run`` if it is still going, undeclare everything and close the session."""
         self._closing.set()
@@ -443,6 +480,9 @@ def add_field_args(p: argparse.ArgumentParser) -> None:
                    help=f"capture-to-arrival delay (default {CameraParams().latency_s})")
     p.add_argument("--vision-noise", type=float, default=None, metavar="M",
                    help=f"position noise std per axis (default {CameraParams().sigma_m})")
+    p.add_argument("--torque-timeout", type=float, default=TORQUE_TIMEOUT_S, metavar="S",
+                   help="brake a robot's wheels when its torques stop for this long, as a motor "
+                        f"driver's watchdog would (default {TORQUE_TIMEOUT_S})")
     add_net_args(p, listen_default=True)
 
 
@@ -452,7 +492,8 @@ def main(args: argparse.Namespace) -> int:
         robots = parse_robots(args.robots)
         net = net_from_args(args, listen_default=True)
         node = FieldNode(net, robots, seed=args.seed, vision_rate_hz=args.vision_rate,
-                         vision_latency_s=args.vision_latency, vision_noise_m=args.vision_noise)
+                         vision_latency_s=args.vision_latency, vision_noise_m=args.vision_noise,
+                         torque_timeout_s=args.torque_timeout)
     except ValueError as exc:  # includes ConfigError
         print(f"racbot field: {exc}", file=sys.stderr)
         return 2

@@ -50,6 +50,8 @@ class Effects:
 
 NO_EFFECTS = Effects()
 
+HOLD_TIME_S = 0.02  # a braking motor driver stops its wheel's ground speed with this time constant
+
 
 @dataclass(slots=True)
 class BodyState:
@@ -108,6 +110,14 @@ class RobotBody:
         scale = self.params.encoder_counts_per_rev / (2 * math.pi)
         return (math.floor((s.wheel_left_rad + self._encoder_offset_left_rad) * scale),
                 math.floor((s.wheel_right_rad + self._encoder_offset_right_rad) * scale))
+
+    def holding_torques(self, stop_time_s: float = HOLD_TIME_S) -> tuple[float, float]:
+        """What a motor driver commands to stop the wheels: each wheel's ground speed
+        driven to zero with time constant ``stop_time_s`` (the motor limit then saturates it)."""
+        s = self.state
+        R, L, _, m, *_ = self._consts
+        gain = R * 0.5 * m / stop_time_s  # N·m per m/s: half the mass on each wheel
+        return -gain * (s.v - L * s.w), -gain * (s.v + L * s.w)
 
     def step(self, dt_s: float, torque_cmd: tuple[float, float], effects: Effects = NO_EFFECTS) -> None:
         s = self.state

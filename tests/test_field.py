@@ -99,6 +99,32 @@ def test_equal_torques_drive_straight_along_the_heading(key):
     assert sim.encoder(B1) == (0, 0)
 
 
+def test_brake_stops_a_driven_robot_fast_holds_it_and_releases_on_the_next_torque():
+    # What the node does when a robot's torques stop (its process died): the
+    # motor drivers brake.  Without it the last torque would drive on forever.
+    sim = field()
+    sim.set_torque(B0, TORQUE_NM, 0.8 * TORQUE_NM)  # a curve, so both v and w must be stopped
+    run(sim, 1.0)
+    start, v0, w0 = sim.truth(B0)
+    assert v0 > 1.0 and abs(w0) > 1.0
+    sim.brake(B0)
+    run(sim, 1.5)
+    pose, v, w = sim.truth(B0)
+    assert abs(v) < 1e-3 and abs(w) < 1e-3
+    r = default_config().robot
+    decel = 2 * r.torque_max_nm / r.wheel_radius_m / r.mass_kg  # both wheels at the limit
+    assert pose.distance_to(start) <= v0 ** 2 / (2 * 0.75 * decel) + 0.01
+    # Braked, it resists a push instead of coasting away.
+    sim.disturb(wire.Disturb("push", "blue", 0, ix=1.0, iy=0.0), sim.now_s)
+    run(sim, 2.0)
+    pushed, v, _ = sim.truth(B0)
+    assert abs(v) < 1e-3 and pushed.distance_to(pose) < 0.05
+    # A torque releases the brake.
+    sim.set_torque(B0, TORQUE_NM, TORQUE_NM)
+    run(sim, 2.5)
+    assert sim.truth(B0)[1] > 0.1
+
+
 def test_advance_catches_up_at_most_the_cap_and_counts_the_rest():
     sim = field(max_catch_up_s=0.05)
     sim.set_torque(B0, TORQUE_NM, TORQUE_NM)
@@ -238,7 +264,7 @@ def test_field_node_over_zenoh():
     client = open_session(NetConfig(connect=(endpoint,), prefix=keys.prefix))
     entities = []
     try:
-        got_encoder, got_frame, got_truth, moved = (threading.Event() for _ in range(4))
+        got_encoder, got_frame, got_truth, moved, still = (threading.Event() for _ in range(5))
         seen: dict[str, object] = {}
         start: list[float] = []
 
@@ -257,6 +283,8 @@ def test_field_node_over_zenoh():
             if not start:
                 start.append(truth.pose[0])
             elif truth.pose[0] > start[0] + 0.001:  # B0 faces +x
+                if moved.is_set() and abs(truth.vel[0]) < 1e-3:
+                    still.set()
                 moved.set()
 
         entities += [client.declare_subscriber(keys.sim_encoder(*B0), on_encoder),
@@ -283,6 +311,10 @@ def test_field_node_over_zenoh():
                 break
             assert time.monotonic() < deadline, "truth never moved"
         assert node.stats().bad_payloads >= 1
+        # The torques stop, as when the robot's process dies: the field's motor
+        # drivers brake B0 to a stop instead of applying the last torque forever.
+        assert still.wait(WAIT_S), "B0 kept moving after its torques stopped"
+        assert node.stats().watchdog_trips >= 1
         alive = [r.ok.key_expr for r in client.liveliness().get(keys.sim_alive(), timeout=WAIT_S) if r.ok]
         assert [str(k) for k in alive] == [keys.sim_alive()]
     finally:

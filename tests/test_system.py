@@ -325,3 +325,30 @@ def test_a_router_joins_field_robots_and_clients_across_processes():
     finally:
         for p in reversed(procs):
             p.stop()
+
+
+def test_a_killed_robot_process_is_braked_by_the_field():
+    # SIGKILL: the robot cannot brake or say goodbye; its last torque would drive
+    # on forever.  The field's motor-driver watchdog brakes the wheels instead.
+    lone = Network([("blue", 5)])
+    try:
+        w = Watch(lone.endpoint)
+        try:
+            w.wait(lambda: w.states.get("blue/5", {}).get("localized", False), what="blue/5 localized")
+            start = len(w.events)
+            w.put("racbot/robot/blue/5/cmd/setVelocity", msgpack.packb({"v": 0.8, "angle": 0.0, "seq": 90,
+                                                                         "ttl": 5.0}))
+            w.event("blue/5", "accepted", 90, since=start)
+            w.wait(lambda: w.speed("blue/5") > 0.6, what="blue/5 moving")
+            robot = lone.robots[("blue", 5)].proc
+            robot.send_signal(signal.SIGKILL)
+            robot.wait(10)
+            t_kill = time.monotonic()
+            w.wait(lambda: w.speed("blue/5") < 0.01, what="blue/5 braked after its process died")
+            # 0.1 s watchdog + braking from 0.8 m/s (~0.15 s) + truth at 50 Hz and margin
+            assert time.monotonic() - t_kill < 1.0
+        finally:
+            w.close()
+    finally:
+        lone.close()
+    assert any("blue/5 sent no torque" in line for line in lone.field.lines), lone.field.lines[-5:]
