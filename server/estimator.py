@@ -51,7 +51,6 @@ from dataclasses import dataclass
 from itertools import islice
 
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
 
 from racbot.server.commands import VisionPose
 from racbot.server.config import EstimatorParams, RobotParams
@@ -187,6 +186,10 @@ class PoseEstimator:
                        params.odo_k_dh_radpm, params.odo_floor_rad,
                        params.odo_wheel_var_m2pm, robot.wheel_base_m, robot.wheel_base_m ** 2)
         self._R = np.diag([params.vision_sigma_m ** 2, params.vision_sigma_m ** 2, params.vision_sigma_rad ** 2])
+        # Imported here, not at the top: filterpy loads scipy.stats (~1 s), and every
+        # `racbot` command imports this module while only a running filter needs it.
+        from filterpy.kalman import ExtendedKalmanFilter
+
         self._ekf = ExtendedKalmanFilter(dim_x=3, dim_z=3)
         self._history: deque[_Tick] = deque()
         self._last_tick_s = now_s
