@@ -1,0 +1,99 @@
+"""The values the client library hands out, and the checks of its arguments.
+
+:class:`RobotRef` names a robot, :class:`Outcome` says what became of a
+command, :class:`ConfigError` is a refused config read.  ``check_finite`` and
+``check_timeout`` reject bad arguments before anything is sent;
+``safe_call`` runs a user's callback on a Zenoh thread without letting it raise.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, NamedTuple
+
+from racbot.client import wire
+
+log = logging.getLogger("racbot.client")
+
+
+class ConfigError(RuntimeError):
+    """The robot answered a config get with ``ok = False``; ``reason`` says why."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+@dataclass(frozen=True, slots=True)
+class Outcome:
+    """What became of one command (or config change).
+
+    ``accepted``: the robot accepted it.  ``reason``: the robot's words, or
+    this library's when the robot did not answer.  ``seq``: the command's
+    sequence number (``None`` for config changes, which carry none).
+    ``arrived``: ``None`` when arrival was not waited for, else whether the
+    robot reported ``arrived`` (False on rejection, timeout, halt, fault or
+    a superseding command).  ``event``: the robot's last event that decided
+    the outcome, ``None`` when there was no answer.
+    """
+
+    accepted: bool
+    reason: str
+    seq: int | None
+    arrived: bool | None = None
+    event: wire.Event | None = None
+
+    def __str__(self) -> str:
+        if self.accepted:
+            verdict = "accepted"
+        elif self.event is not None and self.event.kind == "rejected":
+            verdict = "rejected"
+        else:
+            verdict = "not accepted"
+        text = verdict if self.seq is None else f"{verdict} seq={self.seq}"
+        if self.arrived is not None and self.accepted:
+            text += ", arrived" if self.arrived else ", not arrived"
+        return f"{text}: {self.reason}" if self.reason else text
+
+
+class RobotRef(NamedTuple):
+    """A robot's name on the field: ``RobotRef("blue", 0)``, printed ``blue/0``."""
+
+    team: str
+    id: int
+
+    def __str__(self) -> str:
+        return f"{self.team}/{self.id}"
+
+    @classmethod
+    def parse(cls, text: str) -> "RobotRef":
+        """``"blue/0"`` -> ``RobotRef("blue", 0)``; ValueError for anything else."""
+        team, sep, rid = text.partition("/")
+        if not sep or not rid.isdigit():
+            raise ValueError(f"a robot is written TEAM/ID, e.g. blue/0, got {text!r}")
+        wire.check_robot(team, int(rid))
+        return cls(team, int(rid))
+
+
+def safe_call(callback: Callable[..., Any], *args: Any) -> None:
+    try:
+        callback(*args)
+    except Exception:
+        log.exception("callback %r failed", callback)
+
+
+def check_finite(**values: float | None) -> None:
+    for name, value in values.items():
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ValueError(f"{name} must be a finite number, got {value!r}")
+
+
+def check_timeout(name: str, value: float) -> float:
+    check_finite(**{name: value})
+    if value <= 0:
+        raise ValueError(f"{name} must be > 0 s, got {value!r}")
+    return float(value)
