@@ -19,7 +19,6 @@ import numpy as np
 
 from racbot.server.commands import SetVelocity, VisionPose
 from racbot.server.config import default_config
-from racbot.server.controller import Controller
 from racbot.server.estimator import PoseEstimator
 from racbot.server.geometry import Pose
 from racbot.sim.lockstep import Lockstep

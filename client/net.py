@@ -61,7 +61,7 @@ def add_net_args(parser: argparse.ArgumentParser, listen_default: bool = False) 
                    help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT}"
                         + (", unless --listen is given)" if listen_default else ")"))
     g.add_argument("--listen", action="append", metavar="ENDPOINT",
-                   help=f"Zenoh endpoint to listen on" + (f" (default {DEFAULT_ENDPOINT})" if listen_default else ""))
+                   help="Zenoh endpoint to listen on" + (f" (default {DEFAULT_ENDPOINT})" if listen_default else ""))
     g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file (replaces the loopback defaults)")
     g.add_argument("--prefix", default="racbot", help="key prefix, to run several fields on one network (default racbot)")
     g.add_argument("--mode", choices=("client", "peer", "router"),

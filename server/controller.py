@@ -14,7 +14,6 @@ reason in ``REFUSALS``.  Nothing here reads a clock or does I/O.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass
 from enum import Enum

@@ -13,7 +13,6 @@ import pytest
 from racbot.client import wire
 from racbot.client.net import NetConfig, command_publisher, open_session
 from racbot.server.config import default_config
-from racbot.server.geometry import Pose
 from racbot.sim.camera import CameraParams
 from racbot.sim.field import FieldNode, FieldSim, add_field_args, formation, parse_robots
 
