@@ -192,6 +192,51 @@ def test_cov_ellipse_is_the_2_sigma_ellipse_magnified():
     assert cov_ellipse(()) is None  # not localized yet: nothing to draw
 
 
+def _distance_to_polyline(points, line):
+    """Each point's distance to the polyline ``line`` (its segments, not their lines)."""
+    import numpy as np
+
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    length2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-30)
+    rel = points[:, None, :] - a[None, :, :]
+    u = np.clip(np.einsum("kij,ij->ki", rel, ab) / length2, 0.0, 1.0)
+    nearest = a[None] + u[..., None] * ab[None]
+    return np.min(np.hypot(*(points[:, None, :] - nearest).transpose(2, 0, 1)), axis=1)
+
+
+def test_tracks_are_drawn_with_few_segments_but_within_3_mm_of_the_path():
+    import numpy as np
+    from racbot.client.viewer.scene import TRACK_TOLERANCE_M, simplify_polyline
+
+    # 10 s of track at 40 Hz: a straight run, a quarter circle, then a bend back towards -x,
+    # with 0.3 mm of estimate jitter.
+    rng = np.random.default_rng(0)
+    line = np.column_stack([np.linspace(-1.0, 0.0, 150), np.zeros(150)])
+    arc = np.column_stack([0.5 * np.sin(np.linspace(0, np.pi / 2, 100)),
+                           0.5 - 0.5 * np.cos(np.linspace(0, np.pi / 2, 100))])
+    back = np.column_stack([0.5 - np.linspace(0, 0.2, 150), 0.5 + 0.3 * np.sin(np.linspace(0, np.pi, 150))])
+    track = np.concatenate([line, arc, back]) + rng.normal(0.0, 3e-4, (400, 2))
+    drawn = simplify_polyline(track, TRACK_TOLERANCE_M)
+    assert np.array_equal(drawn[0], track[0]) and np.array_equal(drawn[-1], track[-1])  # the ends stay
+    assert all((row == track).all(axis=1).any() for row in drawn)  # points of the track, none invented
+    assert len(drawn) <= 60  # from 400
+    assert _distance_to_polyline(track, drawn).max() <= TRACK_TOLERANCE_M + 1e-12
+
+
+def test_rings_are_polygons_within_2_mm_of_their_circles():
+    import math
+
+    from racbot.client.viewer.scene import RING_TOLERANCE_M, ring_segments
+
+    for radius in (0.03, 0.06, 0.1, 0.5, 1.0):
+        n = ring_segments(radius)
+        assert n % 4 == 0 and 12 <= n <= 96
+        if n < 96:  # the cap binds only for rings larger than the field's centre circle
+            assert radius * (1 - math.cos(math.pi / n)) <= RING_TOLERANCE_M
+    assert ring_segments(0.5) == 36 and ring_segments(0.03) == 12
+
+
 def test_telemetry_keeps_300_dots_10_s_of_track_and_does_not_repeat_own_rejections():
     from racbot.client.api import RobotRef
     from racbot.client.viewer.model import DOTS_KEPT, WINDOW_S, Telemetry
@@ -340,6 +385,77 @@ def test_fig3c_replay_runs_on_the_live_field(page, watch):
     x, y, h = watch.truth[ROBOT].pose
     assert abs(math.remainder(h - 1.3, 2 * math.pi)) < 0.15, h
     assert -2.0 < x < 0.0 and -1.0 < y < 1.5, (x, y)
+
+
+@browser
+def test_fig3a_replay_arrives_at_the_origin_against_the_cable(page, watch):
+    press(page, "Fig. 3A")
+    done = page.locator("p", has_text="Fig. 3A").filter(has_text="done")
+    sync_api.expect(done).to_be_visible(timeout=45_000)  # to the start (~3 s), then 6 s
+    watch.wait(lambda: watch.at_rest_at(ROBOT, 0.0, 0.0), what="blue/0 at rest within 1 cm of (0, 0)")
+    assert abs(math.remainder(watch.truth[ROBOT].pose[2], 2 * math.pi)) < math.radians(2)
+
+
+def _moving(watch: Watch, robot: str) -> bool:
+    truth = watch.truth.get(robot)
+    return truth is not None and abs(truth.vel[0]) > 0.1
+
+
+@browser
+def test_halt_team_then_halt_all_stop_the_robots_they_name(page, watch, net):
+    from racbot.client import Field
+
+    with Field(connect=net.endpoint) as field:
+        other = field.robot("yellow", 0)
+        assert other.set_velocity(0.3, math.pi / 2, ttl=5.0, renew=False).accepted
+        before = go(page, -2.5, -1.0, 0.0)
+        wait_answer(page, "blue/0 setPosition(-2.500, -1.000, h=0.000): accepted", after=before)
+        watch.wait(lambda: _moving(watch, ROBOT) and _moving(watch, "yellow/0"), what="both robots moving")
+        before = press(page, "halt team")
+        wait_answer(page, "halt team blue sent", after=before)
+        watch.wait(lambda: watch.states[ROBOT].mode == "halted", what="blue/0 halted by its team's halt")
+        assert watch.states["yellow/0"].mode == "velocity"  # the other team's robot drives on
+        before = press(page, "halt all")
+        wait_answer(page, "halt all sent", after=before)
+        watch.wait(lambda: watch.states["yellow/0"].mode == "halted", what="yellow/0 halted by halt all")
+        watch.wait(lambda: not _moving(watch, ROBOT) and not _moving(watch, "yellow/0"), what="both still")
+
+
+@browser
+def test_push_drag_block_and_clear_act_on_the_simulated_robot(page, watch):
+    before = go(page, -1.0, 0.0, 0.0)
+    wait_answer(page, "blue/0 setPosition(-1.000, 0.000, h=0.000): accepted", after=before)
+    watch.wait(lambda: watch.at_rest_at(ROBOT, -1.0, 0.0) and watch.states[ROBOT].arrived, what="blue/0 at (-1, 0)")
+
+    # A push to the robot's left moves it sideways, which its wheels cannot do themselves.
+    x0, y0, _ = watch.truth[ROBOT].pose
+    before = press(page, "push 0.5 N·s")
+    wait_answer(page, "blue/0 disturbance push(", after=before)
+    watch.wait(lambda: watch.truth[ROBOT].pose[1] - y0 > 0.003, what="blue/0 pushed to its left (+y)")
+
+    # The cable pulls towards −x, straight behind the robot: its wheels push forwards to hold the pose.
+    def forward_torque() -> float:
+        return sum(watch.states[ROBOT].torque)
+    before = press(page, "cable drag 1.5 N, 5 s")
+    wait_answer(page, "blue/0 disturbance drag(", after=before)
+    radius = 0.025  # the shipped robot's wheel radius: 1.5 N of drag takes about 0.0375 N·m in all
+    watch.wait(lambda: forward_torque() > 0.6 * 1.5 * radius, what="blue/0 holding against the cable")
+    before = press(page, "clear disturbances")
+    wait_answer(page, "blue/0 disturbance clear() sent to the field", after=before)
+    watch.wait(lambda: abs(forward_torque()) < 0.2 * 1.5 * radius, timeout=20.0,
+               what="blue/0 no longer holding against a cable")
+
+    # A blocked left wheel while driving.
+    page.get_by_label("speed (m/s)", exact=True).fill("0.3")
+    page.get_by_label("drive", exact=True).check()
+    watch.wait(lambda: watch.truth[ROBOT].vel[0] > 0.2, what="blue/0 driving")
+    before = press(page, "block left wheel 1 s")
+    wait_answer(page, "blue/0 disturbance block_wheel(side=left, duration=1.0) sent to the field", after=before)
+    # The controller keeps its heading, so the free wheel stops too: the robot stalls, then drives on.
+    watch.wait(lambda: watch.truth[ROBOT].vel[0] < 0.1, what="blue/0 stalled by its blocked left wheel")
+    watch.wait(lambda: watch.truth[ROBOT].vel[0] > 0.25, what="blue/0 driving again after the block")
+    page.get_by_label("drive", exact=True).uncheck()
+    watch.wait(lambda: watch.states[ROBOT].mode == "halted", what="blue/0 timed out and halted")
 
 
 @browser

@@ -18,6 +18,16 @@ straight down, +y up on the screen.
 
 Every ``update_*`` sends only what moved more than a visible amount; the
 render thread calls them (never a Zenoh callback).
+
+Line segments are what a browser without a GPU pays for: viser draws each one
+as an instance of a world-width line, twice (core and antialiasing fringe),
+and SwiftShader (headless Chromium, no GPU) spends tens of µs per instance and
+pass, every frame, while the page's main thread waits for it.  So curves carry
+only as many segments as the eye needs: the track is simplified to within
+``TRACK_TOLERANCE_M`` (a 10 s track of 400 points becomes a few dozen
+segments) and every ring is a polygon off its circle by at most
+``RING_TOLERANCE_M``.  With 12 robots on 2 cores that cut a software-rendered
+frame from about 0.5 s to about 0.2 s.
 """
 
 from __future__ import annotations
@@ -48,6 +58,10 @@ _Z_LINES, _Z_DOTS, _Z_TRACK, _Z_MARK = 0.002, 0.004, 0.006, 0.008
 _Z_TOP = BODY_HEIGHT_M + 0.004
 # Below these changes a node is not re-sent (smaller than a pixel at the default zoom).
 _MOVE_EPS_M, _TURN_EPS_RAD = 0.0005, math.radians(0.2)
+# How far a drawn polyline may stray from the curve it stands for (a pixel is
+# about 12 mm at the default zoom).
+TRACK_TOLERANCE_M = 0.003
+RING_TOLERANCE_M = 0.002
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,7 +120,7 @@ def marking_segments(g: FieldGeometry) -> np.ndarray:
     parts = [
         _segments(rect(-hl, -hw, hl, hw), closed=True),  # touch lines and goal lines
         _segments(np.array([[0.0, -hw], [0.0, hw]])),  # halfway (centre) line
-        _segments(circle(g.center_radius_m, 64), closed=True),
+        _segments(circle(g.center_radius_m, ring_segments(g.center_radius_m)), closed=True),
     ]
     for side in (-1.0, 1.0):
         d, w = g.defense_depth_m, g.defense_width_m / 2
@@ -155,8 +169,55 @@ def configure_camera(server: viser.ViserServer, g: FieldGeometry) -> None:
     cam.up = (0.0, 1.0, 0.0)
 
 
+def ring_segments(radius_m: float, tolerance_m: float = RING_TOLERANCE_M, lo: int = 12, hi: int = 96) -> int:
+    """How many segments (a multiple of 4, in [lo, hi]) keep a polygon within ``tolerance_m`` of its circle."""
+    if radius_m <= tolerance_m:
+        return lo
+    n = math.ceil(math.pi / math.acos(1.0 - tolerance_m / radius_m))
+    return int(min(hi, max(lo, 4 * math.ceil(n / 4))))
+
+
+def simplify_polyline(points: np.ndarray, tolerance_m: float, max_stride: int = 64) -> np.ndarray:
+    """Some of the points (N, 2) of a polyline, ends kept: the polyline through them stays within ``tolerance_m``.
+
+    Chunks of ``max_stride`` points are replaced by their chord where every
+    point inside lies within ``tolerance_m`` of it, else halved, and so on
+    (vectorised: a 400-point track takes about half a millisecond).
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    n = len(pts)
+    if n < 3:
+        return pts
+    keep = np.zeros(n, dtype=bool)
+    keep[0] = keep[-1] = True
+    stride = min(max_stride, 1 << (n - 2).bit_length())
+    starts = np.arange(0, n - 1, stride)
+    while stride > 1 and len(starts):
+        ends = np.minimum(starts + stride, n - 1)
+        idx = starts[:, None] + np.arange(1, stride)[None, :]  # the points inside each chunk
+        inside = idx < ends[:, None]
+        rel = pts[np.minimum(idx, n - 1)] - pts[starts][:, None, :]
+        chord = pts[ends] - pts[starts]
+        length2 = np.einsum("ij,ij->i", chord, chord)
+        # Distance to the chord (to its ends beyond them), not to its line:
+        # a track that turns back on itself keeps its far end.
+        u = np.clip(np.einsum("ikj,ij->ik", rel, chord) / np.where(length2 > 0.0, length2, 1.0)[:, None], 0.0, 1.0)
+        dev = np.hypot(rel[..., 0] - u * chord[:, None, 0], rel[..., 1] - u * chord[:, None, 1])
+        bad = np.any((dev > tolerance_m) & inside, axis=1)
+        keep[starts[~bad]] = True
+        keep[ends[~bad]] = True
+        stride //= 2
+        starts = np.concatenate([starts[bad], starts[bad] + stride])
+        starts = np.sort(starts[starts < n - 1])
+    keep[starts] = True  # chunks still too curved at stride 1 keep every point
+    return pts[keep]
+
+
 def cov_ellipse(cov: tuple[float, ...], magnification: float = COV_MAGNIFICATION, n: int = 40) -> np.ndarray | None:
-    """The 2σ ellipse of the position covariance (row-major 3×3), magnified, centred at 0; (n, 2)."""
+    """The 2σ ellipse of the position covariance (row-major 3×3), magnified, centred at 0; (n, 2).
+
+    ``n`` 0: as many points as keep it within ``RING_TOLERANCE_M`` (:func:`ring_segments`).
+    """
     if len(cov) != 9:
         return None
     p = np.array([[cov[0], cov[1]], [cov[3], cov[4]]], dtype=np.float64)
@@ -164,7 +225,7 @@ def cov_ellipse(cov: tuple[float, ...], magnification: float = COV_MAGNIFICATION
         return None
     eigval, eigvec = np.linalg.eigh(0.5 * (p + p.T))
     axes = 2.0 * np.sqrt(np.clip(eigval, 0.0, None)) * magnification
-    unit = circle(1.0, n)
+    unit = circle(1.0, n or ring_segments(float(axes.max())))
     return (unit * axes) @ eigvec.T
 
 
@@ -191,17 +252,17 @@ class RobotGlyph:
         self.cov = scene.add_line_segments(f"{root}/cov", np.zeros((1, 2, 3)), COV_RGB, thickness=0.008,
                                            visible=False)
         self.truth = scene.add_frame(f"{root}/truth", show_axes=False, visible=False)
-        outline = np.concatenate([_segments(circle(BODY_RADIUS_M + 0.01, 40), closed=True),
+        outline = np.concatenate([_segments(circle(BODY_RADIUS_M + 0.01, ring_segments(BODY_RADIUS_M + 0.01)), closed=True),
                                   _segments(np.array([[0.0, 0.0], [BODY_RADIUS_M + 0.03, 0.0]]))])
         scene.add_line_segments(f"{root}/truth/outline", outline, TRUTH_RGB, thickness=0.006,
                                 position=(0.0, 0.0, _Z_TOP + 0.002))
         self.target = scene.add_frame(f"{root}/target", show_axes=False, visible=False)
-        marker = np.concatenate([_segments(circle(0.06, 32), closed=True),
+        marker = np.concatenate([_segments(circle(0.06, ring_segments(0.06)), closed=True),
                                  _segments(np.array([[0.0, 0.0], [0.14, 0.0]]))])
         scene.add_line_segments(f"{root}/target/marker", marker, TARGET_RGB, thickness=0.015,
                                 position=(0.0, 0.0, _Z_MARK))
         self.ref = scene.add_frame(f"{root}/ref", show_axes=False, visible=False)
-        small = np.concatenate([_segments(circle(0.03, 20), closed=True),
+        small = np.concatenate([_segments(circle(0.03, ring_segments(0.03)), closed=True),
                                 _segments(np.array([[0.0, 0.0], [0.07, 0.0]]))])
         scene.add_line_segments(f"{root}/ref/marker", small, REF_RGB, thickness=0.01, position=(0.0, 0.0, _Z_MARK))
         self.ref_label = scene.add_label(f"{root}/ref/mode", "", position=(0.0, -0.05, _Z_MARK),
@@ -254,7 +315,7 @@ class RobotGlyph:
         if self._cov_key is not None and all(abs(a - b) <= 0.05 * max(abs(b), 1e-12)
                                              for a, b in zip(key, self._cov_key)):
             return  # the ellipse changes slowly: re-send it when it grew or shrank by 5 %
-        ring = cov_ellipse(state.cov)
+        ring = cov_ellipse(state.cov, n=0)
         if ring is None:
             return
         self.cov.points = _segments(ring, closed=True).astype(np.float32)
@@ -295,6 +356,6 @@ class RobotGlyph:
         if len(track) < 2:
             self.track.visible = False
             return
-        self.track.points = _segments(track).astype(np.float32)
+        self.track.points = _segments(simplify_polyline(track, TRACK_TOLERANCE_M)).astype(np.float32)
         if not self.track.visible:
             self.track.visible = True
