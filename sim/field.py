@@ -55,7 +55,10 @@ from racbot.sim.robot import RobotBody
 
 RobotKey = tuple[str, int]
 
-TORQUE_TIMEOUT_S = 0.1  # the motor drivers brake after this long without a torque (50 ticks at 500 Hz)
+# The motor drivers brake after this long without a torque: 125 ticks at 500 Hz.
+# Robot processes sharing 2 cores with a field, a viewer and a browser were
+# seen to stall ~150 ms; a dead one is still stopped within ~0.4 s.
+TORQUE_TIMEOUT_S = 0.25
 FORMATION_SPACING_M = 0.5  # between neighbours in a column, and between columns
 FORMATION_X_M = 1.5  # |x| of each team's first column
 FORMATION_COLUMN_SIZE = 9  # |y| <= 2 m: well inside the 6 m wide field
@@ -319,6 +322,7 @@ class FieldNode:
         self._torques: dict[RobotKey, tuple[float, float, float]] = {
             key: (0.0, 0.0, -math.inf) for key in self.robots}
         self._trips = 0
+        self._tripped: set[RobotKey] = set()  # braked by the watchdog (not merely silent since the start)
         self._disturbs: queue.Queue[wire.Disturb] = queue.Queue(maxsize=disturb_queue)
         self._bad = self._dropped = self._wakes = self._overruns = self._frames = 0
         self._closing = threading.Event()
@@ -436,12 +440,14 @@ class FieldNode:
         sim, timeout = self.sim, self._torque_timeout_s
         for key, (left, right, received) in self._torques.items():
             if now_mono - received <= timeout:
-                if key in sim.braking and received > -math.inf:
+                if key in self._tripped:
+                    self._tripped.discard(key)
                     print(f"field: {key[0]}/{key[1]} torques resumed", file=sys.stderr, flush=True)
                 sim.set_torque(key, left, right)
             elif key not in sim.braking:
                 sim.brake(key)
                 if received > -math.inf:
+                    self._tripped.add(key)
                     with self._lock:
                         self._trips += 1
                     print(f"field: {key[0]}/{key[1]} sent no torque for {timeout * 1e3:.0f} ms: "

@@ -345,10 +345,12 @@ def test_a_killed_robot_process_is_braked_by_the_field():
             robot.wait(10)
             t_kill = time.monotonic()
             w.wait(lambda: w.speed("blue/5") < 0.01, what="blue/5 braked after its process died")
-            # 0.1 s watchdog + braking from 0.8 m/s (~0.15 s) + truth at 50 Hz and margin
+            # 0.25 s watchdog + braking from 0.8 m/s (~0.15 s) + truth at 50 Hz and margin
             assert time.monotonic() - t_kill < 1.0
         finally:
             w.close()
     finally:
         lone.close()
     assert any("blue/5 sent no torque" in line for line in lone.field.lines), lone.field.lines[-5:]
+    # Held still before its first torque is no trip: nothing "resumed" at start-up.
+    assert not any("resumed" in line for line in lone.field.lines), lone.field.lines
