@@ -67,7 +67,7 @@ def _robot(args: argparse.Namespace) -> int:
 
 
 def _field(args: argparse.Namespace) -> int:
-    from racbot.sim.field import main as field_main
+    from racbot.sim.field_node import main as field_main
     return field_main(args)
 
 
@@ -103,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
     from racbot.client.demo import add_demo_args
     from racbot.client.send import add_send_args
     from racbot.client.viewer import add_view_args
-    from racbot.sim.field import add_field_args
+    from racbot.sim.field_node import add_field_args
 
     parser = argparse.ArgumentParser(prog="racbot", description="RACBOT-RT: control for differential-drive soccer robots")
     sub = parser.add_subparsers(dest="command", required=True)

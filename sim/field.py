@@ -1,4 +1,4 @@
-"""The simulated field: many robot bodies, one overhead camera, served over Zenoh.
+"""The simulated field: many robot bodies and one overhead camera, on simulated time.
 
 ``FieldSim`` is the sans-clock core.  State: one :class:`RobotBody` (the
 *true* robot) and one disturbance :class:`Script` per robot key ``(team,
@@ -15,38 +15,16 @@ counted in ``frames_lost``).  Outputs:
 ``arrived_frames(now_s)`` (camera frames, detections keyed ``(team, id)``).
 Time starts at 0 s; nothing here reads a clock or touches the network.
 
-``FieldNode`` is the real-time edge (the process ``racbot field``)::
-
-    sim/<team>/<id>/torque --> [FieldSim, advanced every 2 ms] --> sim/<team>/<id>/encoder  (every wake)
-    sim/disturb ---(bounded queue)-->        |                 --> sim/<team>/<id>/truth    (50 Hz)
-                                              `--------------> --> vision/<camera>          (as frames arrive)
-
-Torques hold until replaced, but the node is also the robots' motor
-drivers: a robot whose torques stop for ``torque_timeout_s`` (its process died
-or hangs) is braked to a stop, and held, until torques resume.
-
-Its clock is ``time.time()``: sim time ``t`` is UNIX time ``t0 + t``, so
-every stamp on the wire is UNIX seconds as the protocol says.  Wakes are
-paced on ``time.monotonic()`` deadlines so a wall-clock step cannot stall
-the loop; if the wall clock steps back, ``t0`` is moved so sim time never
-does.  Units: metres, radians, seconds, newtons.
+``racbot.sim.field_node`` serves it in real time over Zenoh (``racbot field``).
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
-import queue
-import signal
-import sys
-import threading
-import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Iterable, Mapping
 
 from racbot.client import wire
-from racbot.client.net import NetConfig, add_net_args, net_from_args, open_session, stream_publisher
 from racbot.server.config import FieldParams, RobotParams, default_config
 from racbot.server.geometry import Pose
 from racbot.sim.camera import Camera, CameraParams, VisionFrame
@@ -55,10 +33,6 @@ from racbot.sim.robot import RobotBody
 
 RobotKey = tuple[str, int]
 
-# The motor drivers brake after this long without a torque: 125 ticks at 500 Hz.
-# Robot processes sharing 2 cores with a field, a viewer and a browser were
-# seen to stall ~150 ms; a dead one is still stopped within ~0.4 s.
-TORQUE_TIMEOUT_S = 0.25
 FORMATION_SPACING_M = 0.5  # between neighbours in a column, and between columns
 FORMATION_X_M = 1.5  # |x| of each team's first column
 FORMATION_COLUMN_SIZE = 9  # |y| <= 2 m: well inside the 6 m wide field
@@ -274,247 +248,3 @@ class FieldSim:
         live = [d for d in items if (d.t_s if isinstance(d, Push) else d.t_end_s) > now]
         if len(live) != len(items):
             self.scripts[key] = Script(live)
-
-
-# --- the real-time node -----------------------------------------------------------------
-
-@dataclass(frozen=True, slots=True)
-class NodeStats:
-    """Counters since the node started."""
-
-    wakes: int
-    overruns: int  # wakes that found their deadline already a whole period past
-    bad_payloads: int  # torque or disturb payloads that did not decode, or named no robot here
-    disturbs_dropped: int  # disturb messages lost to a full queue
-    skipped_s: float  # sim time not simulated because the loop fell behind
-    frames_sent: int
-    frames_lost: int  # frames in flight when a skip restarted the camera
-    watchdog_trips: int  # times a robot's torques stopped for torque_timeout_s and its wheels were braked
-
-
-class FieldNode:
-    """``FieldSim`` in real time on a Zenoh session; ``run(stop)`` in one thread, then ``close()``."""
-
-    def __init__(self, net: NetConfig, robots: Sequence[RobotKey], seed: int = 0, vision_rate_hz: float = 60.0,
-                 vision_latency_s: float | None = None, vision_noise_m: float | None = None,
-                 camera_params: CameraParams | None = None, robot_params: RobotParams | None = None,
-                 poses: Mapping[RobotKey, Pose] | None = None, wake_period_s: float = 0.002,
-                 truth_rate_hz: float = 50.0, disturb_queue: int = 64, torque_timeout_s: float = TORQUE_TIMEOUT_S,
-                 clock: Callable[[], float] = time.time) -> None:
-        camera = dataclasses.replace(camera_params or CameraParams(), rate_hz=vision_rate_hz)
-        if vision_latency_s is not None:
-            camera = dataclasses.replace(camera, latency_s=vision_latency_s)
-        if vision_noise_m is not None:
-            camera = dataclasses.replace(camera, sigma_m=vision_noise_m)
-        if net.mode == "client" and not net.connect and not net.zenoh_config:
-            raise ValueError("a field that only listens must be a Zenoh router or peer, not a client "
-                             "(e.g. NetConfig(listen=..., connect=(), mode='router'))")
-        self.sim = FieldSim(robots, poses=poses, robot_params=robot_params, camera_params=camera, seed=seed)
-        self.net, self.keys = net, wire.Keys(net.prefix)
-        self.robots = self.sim.keys
-        self._period_s, self._truth_period_s, self._clock = wake_period_s, 1.0 / truth_rate_hz, clock
-        self._lock = threading.Lock()
-        if not torque_timeout_s > 0:
-            raise ValueError(f"torque_timeout_s must be > 0 s, got {torque_timeout_s!r}")
-        self._torque_timeout_s = torque_timeout_s
-        # Every key present from the start: callbacks replace values, never resize the dict.
-        # (left N·m, right N·m, time.monotonic() of receipt); never received: -inf.
-        self._torques: dict[RobotKey, tuple[float, float, float]] = {
-            key: (0.0, 0.0, -math.inf) for key in self.robots}
-        self._trips = 0
-        self._tripped: set[RobotKey] = set()  # braked by the watchdog (not merely silent since the start)
-        self._disturbs: queue.Queue[wire.Disturb] = queue.Queue(maxsize=disturb_queue)
-        self._bad = self._dropped = self._wakes = self._overruns = self._frames = 0
-        self._closing = threading.Event()
-        self._idle = threading.Event()
-        self._idle.set()
-        self.ready = threading.Event()  # set once run() has started its clock
-        self.t0_unix = math.nan
-        self.session = open_session(net)
-        try:
-            k = self.keys
-            self._subs = [self.session.declare_subscriber(k.sim_torque(*key), self._torque_callback(key))
-                          for key in self.robots]
-            self._subs.append(self.session.declare_subscriber(k.sim_disturb(), self._on_disturb))
-            self._encoder_pubs = {key: stream_publisher(self.session, k.sim_encoder(*key), realtime=True)
-                                  for key in self.robots}
-            self._truth_pubs = {key: stream_publisher(self.session, k.sim_truth(*key), realtime=True)
-                                for key in self.robots}
-            self._vision_pub = stream_publisher(self.session, k.vision(camera.camera), realtime=True)
-            self._token = self.session.liveliness().declare_token(k.sim_alive())
-        except BaseException:
-            self.session.close()
-            raise
-
-    def _count_bad(self) -> None:
-        with self._lock:
-            self._bad += 1
-
-    def _torque_callback(self, key: RobotKey) -> Callable[[object], None]:
-        def on_torque(sample) -> None:  # a Zenoh thread: never raise
-            try:
-                tq = wire.Torque.decode(sample.payload.to_bytes())
-                self._torques[key] = (tq.left, tq.right, time.monotonic())  # one atomic store; the loop reads the newest
-            except Exception:
-                self._count_bad()
-        return on_torque
-
-    def _on_disturb(self, sample) -> None:  # a Zenoh thread: never raise
-        try:
-            msg = wire.Disturb.decode(sample.payload.to_bytes())
-            if (msg.team, msg.id) not in self.sim.bodies:
-                raise ValueError("no such robot here")
-        except Exception:
-            self._count_bad()
-            return
-        try:
-            self._disturbs.put_nowait(msg)
-        except queue.Full:
-            with self._lock:
-                self._dropped += 1
-
-    def stats(self) -> NodeStats:
-        with self._lock:
-            return NodeStats(self._wakes, self._overruns, self._bad, self._dropped, self.sim.skipped_s, self._frames,
-                             self.sim.frames_lost, self._trips)
-
-    def run(self, stop: threading.Event) -> None:
-        """Serve the field until ``stop`` is set (or ``close()`` is called)."""
-        self._idle.clear()
-        try:
-            self._loop(stop)
-        finally:
-            self._idle.set()
-
-    def _loop(self, stop: threading.Event) -> None:
-        sim, clock, period = self.sim, self._clock, self._period_s
-        self.t0_unix = clock() - sim.now_s
-        next_truth_s = sim.now_s
-        deadline = time.monotonic()
-        self.ready.set()
-        while not (stop.is_set() or self._closing.is_set()):
-            now_unix = clock()
-            if now_unix - self.t0_unix < sim.now_s:  # the wall clock stepped back
-                self.t0_unix = now_unix - sim.now_s
-            now_s = now_unix - self.t0_unix
-            self._apply_torques(time.monotonic())
-            while True:
-                try:
-                    msg = self._disturbs.get_nowait()
-                except queue.Empty:
-                    break
-                try:
-                    sim.disturb(msg, now_s)
-                except ValueError:  # e.g. a negative drag force: ignore it like a bad payload
-                    self._count_bad()
-            sim.advance(now_s)
-            t_sim = self.t0_unix + sim.now_s
-            for key, pub in self._encoder_pubs.items():
-                left, right = sim.encoder(key)
-                pub.put(wire.Encoder(t_sim, left, right).encode())
-            frames = sim.arrived_frames(now_s)
-            for f in frames:
-                self._vision_pub.put(wire.VisionFrame(
-                    f.frame, f.camera, self.t0_unix + f.t_capture_s, now_unix,
-                    tuple(wire.Detection(d.key[0], d.key[1], d.x, d.y, d.h, 1.0) for d in f.detections),
-                ).encode())
-            if sim.now_s >= next_truth_s:
-                next_truth_s = max(next_truth_s + self._truth_period_s, sim.now_s)
-                for (team, rid), pub in self._truth_pubs.items():
-                    pose, v, w = sim.truth((team, rid))
-                    pub.put(wire.Truth(t_sim, team, rid, (pose.x, pose.y, pose.h), (v, w)).encode())
-            deadline += period
-            lag = time.monotonic() - deadline
-            with self._lock:
-                self._wakes += 1
-                self._frames += len(frames)
-                if lag > period:
-                    self._overruns += 1
-            if lag > period:
-                deadline += lag  # fell behind: restart the schedule from now, do not burst
-            else:
-                time.sleep(max(0.0, -lag))
-
-    def _apply_torques(self, now_mono: float) -> None:
-        """The motor drivers' watchdog: fresh torques drive the wheels, stale ones brake them."""
-        sim, timeout = self.sim, self._torque_timeout_s
-        for key, (left, right, received) in self._torques.items():
-            if now_mono - received <= timeout:
-                if key in self._tripped:
-                    self._tripped.discard(key)
-                    print(f"field: {key[0]}/{key[1]} torques resumed", file=sys.stderr, flush=True)
-                sim.set_torque(key, left, right)
-            elif key not in sim.braking:
-                sim.brake(key)
-                if received > -math.inf:
-                    self._tripped.add(key)
-                    with self._lock:
-                        self._trips += 1
-                    print(f"field: {key[0]}/{key[1]} sent no torque for {timeout * 1e3:.0f} ms: "
-                          "its wheels are braked until torques resume", file=sys.stderr, flush=True)
-
-    def close(self) -> None:
-        """Stop ``run`` if it is still going, undeclare everything and close the session."""
-        self._closing.set()
-        self._idle.wait(timeout=1.0)
-        if self.session.is_closed():
-            return
-        for entity in [*self._subs, *self._encoder_pubs.values(), *self._truth_pubs.values(),
-                       self._vision_pub, self._token]:
-            try:
-                entity.undeclare()
-            except Exception:  # already gone with the session: nothing left to release
-                pass
-        self.session.close()
-
-    def __enter__(self) -> "FieldNode":
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
-        self.close()
-
-
-# --- racbot field ------------------------------------------------------------------------------
-
-def add_field_args(p: argparse.ArgumentParser) -> None:
-    """The options of ``racbot field``."""
-    p.add_argument("--robots", required=True, metavar="SPEC",
-                   help="robots to simulate, e.g. blue:0-2,yellow:0 (teams blue, yellow; ids 0-15)")
-    p.add_argument("--seed", type=int, default=0, help="random seed of the camera and the bodies (default 0)")
-    p.add_argument("--vision-rate", type=float, default=60.0, metavar="HZ", help="camera frame rate (default 60)")
-    p.add_argument("--vision-latency", type=float, default=None, metavar="S",
-                   help=f"capture-to-arrival delay (default {CameraParams().latency_s})")
-    p.add_argument("--vision-noise", type=float, default=None, metavar="M",
-                   help=f"position noise std per axis (default {CameraParams().sigma_m})")
-    p.add_argument("--torque-timeout", type=float, default=TORQUE_TIMEOUT_S, metavar="S",
-                   help="brake a robot's wheels when its torques stop for this long, as a motor "
-                        f"driver's watchdog would (default {TORQUE_TIMEOUT_S})")
-    add_net_args(p, listen_default=True)
-
-
-def main(args: argparse.Namespace) -> int:
-    """Run the field until SIGINT or SIGTERM; 2 on bad arguments, 1 if the network cannot be joined."""
-    try:
-        robots = parse_robots(args.robots)
-        net = net_from_args(args, listen_default=True)
-        node = FieldNode(net, robots, seed=args.seed, vision_rate_hz=args.vision_rate,
-                         vision_latency_s=args.vision_latency, vision_noise_m=args.vision_noise,
-                         torque_timeout_s=args.torque_timeout)
-    except ValueError as exc:  # includes ConfigError
-        print(f"racbot field: {exc}", file=sys.stderr)
-        return 2
-    except Exception as exc:  # zenoh.ZError and friends: an endpoint in use, a bad config file
-        print(f"racbot field: cannot open the Zenoh session: {exc}", file=sys.stderr)
-        return 1
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        where = (f"listening on {', '.join(net.listen)}" if net.listen else f"connecting to {', '.join(net.connect)}")
-        count = f"{len(robots)} robot" + ("" if len(robots) == 1 else "s")
-        print(f"field: {count}, {where}, prefix {net.prefix}", file=sys.stderr, flush=True)
-        node.run(stop)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-        node.close()
-    return 0

@@ -14,7 +14,8 @@ from racbot.client import wire
 from racbot.client.net import NetConfig, command_publisher, open_session
 from racbot.server.config import default_config
 from racbot.sim.camera import CameraParams
-from racbot.sim.field import FieldNode, FieldSim, add_field_args, formation, parse_robots
+from racbot.sim.field import FieldSim, formation, parse_robots
+from racbot.sim.field_node import FieldNode, add_field_args
 
 # A camera that sees exactly: no noise, drops, outliers or jitter.
 EXACT = CameraParams(sigma_m=0.0, sigma_rad=0.0, jitter_s=0.0, drop_probability=0.0, outlier_probability=0.0)
