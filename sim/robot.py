@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -51,6 +52,20 @@ class Effects:
 NO_EFFECTS = Effects()
 
 HOLD_TIME_S = 0.02  # a braking motor driver stops its wheel's ground speed with this time constant
+
+
+class _Constants(NamedTuple):
+    """The parameters ``step`` reads, fetched once (attribute lookups add up at 1 kHz)."""
+
+    R: float  # wheel radius, m
+    L: float  # half the wheel base, m
+    torque_max_nm: float
+    mass_kg: float
+    inertia_kgm2: float
+    viscous_linear_nspm: float
+    viscous_angular_nmsprad: float
+    coulomb_force_n: float
+    coulomb_moment_nm: float
 
 
 @dataclass(slots=True)
@@ -86,13 +101,14 @@ class RobotBody:
     _encoder_offset_right_rad: float = field(default=0.0, init=False)
     _lag_dt_s: float = field(default=-1.0, init=False, repr=False)
     _lag_k: float = field(default=1.0, init=False, repr=False)
-    _consts: tuple[float, ...] = field(default=(), init=False, repr=False)
+    _consts: _Constants = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self._rng = np.random.default_rng(self.seed)
         p = self.params
-        self._consts = (p.wheel_radius_m, p.half_base_m, p.torque_max_nm, p.mass_kg, p.inertia_kgm2,
-                        p.viscous_linear_nspm, p.viscous_angular_nmsprad, p.coulomb_force_n, p.coulomb_moment_nm)
+        self._consts = _Constants(p.wheel_radius_m, p.half_base_m, p.torque_max_nm, p.mass_kg, p.inertia_kgm2,
+                                  p.viscous_linear_nspm, p.viscous_angular_nmsprad, p.coulomb_force_n,
+                                  p.coulomb_moment_nm)
 
     @classmethod
     def at(cls, params: RobotParams, pose: Pose, **kwargs: object) -> "RobotBody":
@@ -114,9 +130,9 @@ class RobotBody:
     def holding_torques(self, stop_time_s: float = HOLD_TIME_S) -> tuple[float, float]:
         """What a motor driver commands to stop the wheels: each wheel's ground speed
         driven to zero with time constant ``stop_time_s`` (the motor limit then saturates it)."""
-        s = self.state
-        R, L, _, m, *_ = self._consts
-        gain = R * 0.5 * m / stop_time_s  # N·m per m/s: half the mass on each wheel
+        s, c = self.state, self._consts
+        L = c.L
+        gain = c.R * 0.5 * c.mass_kg / stop_time_s  # N·m per m/s: half the mass on each wheel
         return -gain * (s.v - L * s.w), -gain * (s.v + L * s.w)
 
     def step(self, dt_s: float, torque_cmd: tuple[float, float], effects: Effects = NO_EFFECTS) -> None:
@@ -189,7 +205,8 @@ class RobotBody:
     def _disturb(self, effects: Effects, v: float, w: float, u: float, ch: float, sh: float
                  ) -> tuple[float, float, float]:
         """Pushes and blocked wheels: the new (v, w, u) after this step's impulses."""
-        _, L, _, m, inertia, *_ = self._consts
+        c = self._consts
+        L, m, inertia = c.L, c.mass_kg, c.inertia_kgm2
         # Impulses (pushes): the forward part and the moment change (v, w);
         # the sideways part makes the robot skid.
         ix, iy = effects.impulse_world_ns
