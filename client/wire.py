@@ -6,18 +6,26 @@ tests all import it, and ``protocol.md`` is checked against it by a test.
 
 Every payload is a MessagePack map with string keys, SI units and radians.
 Times (``t``, ``t_capture``, ``t_sent``) are UNIX seconds, as in SSL-Vision.
-An optional ``"ver"`` key carries the protocol's major version (1 when
-absent); another version is rejected.  Decoding is strict: bytes that are not
-a map, unknown or missing fields, wrong types and non-finite numbers raise
-:class:`DecodeError` with a reason a person understands and, where it could
-be read, the command's ``seq``.
+An optional ``"ver"`` key (an integer) carries the protocol's major version
+(1 when absent); another version is rejected.
+
+Every decoder is bounded and strict, in both directions: the size is checked
+before decoding, nesting (at most MAX_DEPTH maps and lists) before anything
+else looks at the value and without recursion; duplicate or non-string keys,
+bin and ext values, missing fields, wrong types, integers outside signed 64
+bits and non-finite numbers raise :class:`DecodeError`, never anything else,
+with a short reason a person understands (untrusted values appear in it only
+through :func:`describe`) and, where it could be read, the command's ``seq``.
+Commands, vision frames and the simulated field's messages reject unknown
+fields; states, events and config replies (robot-published) ignore them.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, Mapping
 
 import msgpack
@@ -65,9 +73,9 @@ _PREFIX_RE = re.compile(r"^[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*$")
 
 def check_robot(team: str, robot_id: int) -> None:
     if team not in TEAMS:
-        raise ValueError(f"team must be one of {', '.join(TEAMS)}, got {team!r}")
+        raise ValueError(f"team must be one of {', '.join(TEAMS)}, got {describe(team)}")
     if isinstance(robot_id, bool) or not isinstance(robot_id, int) or not 0 <= robot_id <= MAX_ROBOT_ID:
-        raise ValueError(f"robot id must be an integer 0-{MAX_ROBOT_ID}, got {robot_id!r}")
+        raise ValueError(f"robot id must be an integer 0-{MAX_ROBOT_ID}, got {describe(robot_id)}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,7 +86,8 @@ class Keys:
 
     def __post_init__(self) -> None:
         if not _PREFIX_RE.match(self.prefix):
-            raise ValueError(f"prefix must be '/'-separated words of letters, digits, '-' or '_', got {self.prefix!r}")
+            raise ValueError("prefix must be '/'-separated words of letters, digits, '-' or '_', "
+                             f"got {describe(self.prefix)}")
 
     def _robot(self, team: str, robot_id: int) -> str:
         check_robot(team, robot_id)
@@ -87,12 +96,12 @@ class Keys:
     # Strategy and referee -> robot.
     def command(self, team: str, robot_id: int, name: str) -> str:
         if name not in COMMANDS:
-            raise ValueError(f"unknown command {name!r}")
+            raise ValueError(f"unknown command {describe(name)}")
         return f"{self._robot(team, robot_id)}/cmd/{name}"
 
     def team_halt(self, team: str) -> str:
         if team not in TEAMS:
-            raise ValueError(f"team must be one of {', '.join(TEAMS)}, got {team!r}")
+            raise ValueError(f"team must be one of {', '.join(TEAMS)}, got {describe(team)}")
         return f"{self.prefix}/team/{team}/cmd/halt"
 
     def all_halt(self) -> str:
@@ -152,10 +161,10 @@ class Keys:
         parts = key.split("/")
         base = len(self.prefix.split("/"))
         if len(parts) < base + 4 or parts[base] not in ("robot", "sim"):
-            raise ValueError(f"not a robot key: {key!r}")
+            raise ValueError(f"not a robot key: {describe(key)}")
         team, rid = parts[base + 1], parts[base + 2]
-        if not rid.isdigit():
-            raise ValueError(f"not a robot key: {key!r}")
+        if not (rid.isascii() and rid.isdigit()):
+            raise ValueError(f"not a robot key: {describe(key)}")
         check_robot(team, int(rid))
         return team, int(rid), "/".join(parts[base + 3:])
 
@@ -182,74 +191,272 @@ KEY_TABLE: tuple[tuple[str, str, str], ...] = (
 
 # --- codec helpers -------------------------------------------------------------
 
+# Containers may nest this deep; the payload's own map is level 1 (a vision
+# frame needs 3: the frame, its robots list, a detection).
+MAX_DEPTH = 8
+# Integer fields (seq, ids, counts, ...) are signed 64-bit.
+INT64_MIN, INT64_MAX = -2**63, 2**63 - 1
+# A state's fault_reason is cut to this many UTF-8 bytes on encode.
+MAX_FAULT_REASON_BYTES = 256
+# A reason quotes at most this many characters of an untrusted string.
+_PREVIEW_CHARS = 24
+_ELLIPSIS = "\u2026"
+_SCALARS = frozenset((str, int, float, bool, type(None)))
+_TYPE_NAMES = {type(None): "nil", dict: "map", bytes: "bin"}
+
+
+def _type_name(value: object) -> str:
+    return _TYPE_NAMES.get(type(value)) or type(value).__name__[:_PREVIEW_CHARS]
+
+
+def describe(value: object) -> str:
+    """An untrusted value, described safely for a reason in at most ~40 characters.
+
+    Scalars as a bounded repr, which shows their type (``'red'``, ``1.5``,
+    ``True``, ``None``); anything else by its type and size (``list of 3
+    items``, ``map of 2 fields``, ``bin of 4 bytes``).  Never recurses.
+    """
+    kind = type(value)
+    if kind is str:
+        text = repr(value[:_PREVIEW_CHARS + 1])
+        if len(text) <= _PREVIEW_CHARS:
+            return text
+        return f"{text[:_PREVIEW_CHARS - 1]}{_ELLIPSIS} ({len(value)} chars)"  # type: ignore[arg-type]
+    if kind is int:
+        return repr(value) if value.bit_length() <= 64 else f"int of {value.bit_length()} bits"  # type: ignore
+    if kind is float or kind is bool or value is None:
+        return repr(value)
+    if kind is list or kind is dict or kind is bytes:
+        size = len(value)  # type: ignore[arg-type]
+        unit = {list: "item", dict: "field", bytes: "byte"}[kind]
+        return f"{_type_name(value)} of {size} {unit}{'' if size == 1 else 's'}"
+    return _type_name(value)
+
+
 def pack(obj: Mapping[str, Any]) -> bytes:
     return msgpack.packb(obj, use_bin_type=True)
 
 
+def _fields(pairs: list[tuple[Any, Any]]) -> dict[str, Any]:
+    """msgpack's object_pairs_hook, for every map as it is built: string keys, none twice.
+
+    (Left to itself msgpack would build the dict and silently keep the last of two values.)
+    """
+    for key, _ in pairs:
+        if type(key) is not str:
+            raise DecodeError(f"field names must be strings, got {describe(key)}")
+    obj = dict(pairs)
+    if len(obj) < len(pairs):
+        seen: set[str] = set()
+        for key, _ in pairs:
+            if key in seen:
+                raise DecodeError(f"duplicate field {describe(key)}")
+            seen.add(key)
+    return obj
+
+
+def _check_tree(obj: dict[str, Any]) -> None:
+    """At most MAX_DEPTH levels of maps and lists, holding only plain values; level by level, no recursion."""
+    if _SCALARS.issuperset(map(type, obj.values())):  # the common case: a flat map
+        return
+    level: list[Any] = [obj]
+    for _ in range(MAX_DEPTH):
+        below = []
+        for node in level:
+            values = node.values() if type(node) is dict else node
+            if _SCALARS.issuperset(map(type, values)):
+                continue
+            for value in values:
+                kind = type(value)
+                if kind is dict or kind is list:
+                    below.append(value)
+                elif kind not in _SCALARS:
+                    raise DecodeError("payload may hold only maps, lists, strings, numbers, booleans and nil, "
+                                      f"got {describe(value)}", _seq_of(obj))
+        if not below:
+            return
+        level = below
+    raise DecodeError(f"payload nests deeper than {MAX_DEPTH} levels of maps and lists", _seq_of(obj))
+
+
 def unpack(data: bytes, limit: int) -> dict[str, Any]:
-    """Bytes to a map with string keys, or DecodeError (the size is checked before decoding)."""
-    if len(data) > limit:
-        raise DecodeError(f"payload of {len(data)} bytes exceeds the {limit}-byte limit")
+    """Bytes to a map with string keys, or DecodeError.
+
+    The size is checked before decoding; msgpack is told that no string,
+    array, map or extension is larger than the payload; every map is checked
+    for non-string and duplicate keys as it is built; then the depth and the
+    value types, without recursion, before anything else looks at the value.
+    """
+    size = len(data)
+    if size > limit:
+        raise DecodeError(f"payload of {size} bytes exceeds the {limit}-byte limit")
     try:
-        obj = msgpack.unpackb(data, raw=False, strict_map_key=True)
+        obj = msgpack.unpackb(data, raw=False, strict_map_key=False, object_pairs_hook=_fields,
+                              max_str_len=size, max_bin_len=size, max_ext_len=size,
+                              max_array_len=size, max_map_len=size // 2)
+    except DecodeError:
+        raise
+    except msgpack.StackError:  # deeper than msgpack's own stack (1024)
+        raise DecodeError(f"payload nests deeper than {MAX_DEPTH} levels of maps and lists") from None
     except Exception as exc:  # msgpack raises several unrelated types
         raise DecodeError(f"payload is not valid MessagePack ({type(exc).__name__})") from None
-    if not isinstance(obj, dict):
-        raise DecodeError(f"payload must be a MessagePack map, got {type(obj).__name__}")
+    if type(obj) is not dict:
+        raise DecodeError(f"payload must be a MessagePack map, got {_type_name(obj)}")
+    _check_tree(obj)
     return obj
+
+
+def _fit(text: str, max_bytes: int) -> str:
+    """``text`` cut, with an ellipsis, to at most ``max_bytes`` of UTF-8 (a lone surrogate becomes '?')."""
+    raw = text.encode("utf-8", "replace")
+    if len(raw) <= max_bytes:
+        return raw.decode("utf-8")
+    keep = max(0, max_bytes - len(_ELLIPSIS.encode("utf-8")))
+    return raw[:keep].decode("utf-8", "ignore") + _ELLIPSIS
 
 
 def _seq_of(obj: Mapping[str, Any]) -> int | None:
     seq = obj.get("seq")
-    if isinstance(seq, int) and not isinstance(seq, bool):
-        return seq
-    return None
+    return seq if type(seq) is int and INT64_MIN <= seq <= INT64_MAX else None
+
+
+_field_set = functools.cache(frozenset)  # a message's allowed fields, for a fast subset test
+_REQUIRED: Any = object()  # a field's default: it must be present
+_ABSENT: Any = object()
 
 
 class _Reader:
-    """Typed field access that turns every problem into a DecodeError naming the field."""
+    """Typed field access to one decoded map; every problem is a DecodeError naming the message and field.
 
-    def __init__(self, obj: Mapping[str, Any], what: str, allowed: tuple[str, ...]) -> None:
+    ``allowed``: the fields the map may carry, or None to ignore the ones it
+    does not know (robot-published messages, protocol.md's version rule).  An
+    optional ``ver`` is checked for every message.  Each getter takes the
+    field's ``default`` (absent: required) and ``nil`` (whether nil stands for None).
+    """
+
+    __slots__ = ("obj", "what", "seq")
+
+    def __init__(self, obj: Mapping[str, Any], what: str, allowed: tuple[str, ...] | None,
+                 side: str = "robot") -> None:
         self.obj, self.what = obj, what
         self.seq = _seq_of(obj)
-        unknown = sorted(k for k in obj if k not in allowed)
-        if unknown:
-            raise DecodeError(f"{what}: unknown field {unknown[0]!r} (allowed: {', '.join(allowed)})", self.seq)
-        ver = obj.get("ver", PROTOCOL_VERSION)
-        if ver != PROTOCOL_VERSION or isinstance(ver, bool):
-            raise DecodeError(f"{what}: unsupported protocol version {ver!r} (this robot speaks {PROTOCOL_VERSION})",
-                              self.seq)
+        if allowed is not None and not _field_set(allowed).issuperset(obj):
+            unknown = obj.keys() - allowed
+            if unknown:
+                raise DecodeError(f"{what}: unknown field {describe(min(unknown))} (allowed: {', '.join(allowed)})",
+                                  self.seq)
+        if "ver" in obj:
+            ver = obj["ver"]
+            if type(ver) is not int:
+                raise DecodeError(f"{what}: field 'ver' must be an integer, got {describe(ver)}", self.seq)
+            if ver != PROTOCOL_VERSION:
+                raise DecodeError(f"{what}: unsupported protocol version {describe(ver)} "
+                                  f"(this {side} speaks {PROTOCOL_VERSION})", self.seq)
 
-    def number(self, name: str, required: bool = True) -> float | None:
-        if name not in self.obj:
-            if required:
-                raise DecodeError(f"{self.what}: missing field {name!r}", self.seq)
-            return None
-        value = self.obj[name]
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise DecodeError(f"{self.what}: field {name!r} must be a number, got {type(value).__name__}", self.seq)
-        if not math.isfinite(value):
-            raise DecodeError(f"{self.what}: field {name!r} must be finite, got {value!r}", self.seq)
-        return float(value)
+    def fail(self, problem: str) -> DecodeError:
+        return DecodeError(f"{self.what}: {problem}", self.seq)
 
-    def integer(self, name: str, required: bool = True) -> int | None:
-        if name not in self.obj:
-            if required:
-                raise DecodeError(f"{self.what}: missing field {name!r}", self.seq)
+    def _absent(self, name: str, default: Any) -> Any:
+        if default is _REQUIRED:
+            raise self.fail(f"missing field {name!r}")
+        return default
+
+    def _finite(self, name: str, value: Any) -> float:
+        kind = type(value)
+        if kind is float:
+            if math.isfinite(value):
+                return value
+            raise self.fail(f"field {name!r} must be finite, got {describe(value)}")
+        if kind is int:
+            return float(value)
+        raise self.fail(f"field {name!r} must be a number, got {_type_name(value)}")
+
+    def number(self, name: str, default: Any = _REQUIRED, nil: bool = False) -> Any:
+        value = self.obj.get(name, _ABSENT)
+        if value is _ABSENT:
+            return self._absent(name, default)
+        if value is None and nil:
             return None
-        value = self.obj[name]
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise DecodeError(f"{self.what}: field {name!r} must be an integer, got {value!r}", self.seq)
+        return self._finite(name, value)
+
+    def integer(self, name: str, default: Any = _REQUIRED, nil: bool = False,
+                lo: int = INT64_MIN, hi: int = INT64_MAX) -> Any:
+        value = self.obj.get(name, _ABSENT)
+        if value is _ABSENT:
+            return self._absent(name, default)
+        if value is None and nil:
+            return None
+        if type(value) is not int:
+            raise self.fail(f"field {name!r} must be an integer, got {describe(value)}")
+        if not lo <= value <= hi:
+            span = "a signed 64-bit integer" if (lo, hi) == (INT64_MIN, INT64_MAX) else f"an integer {lo}-{hi}"
+            raise self.fail(f"field {name!r} must be {span}, got {describe(value)}")
         return value
 
-    def text(self, name: str, choices: tuple[str, ...] | None = None) -> str:
-        value = self.obj.get(name)
-        if not isinstance(value, str):
-            raise DecodeError(f"{self.what}: field {name!r} must be a string", self.seq)
+    def text(self, name: str, choices: tuple[str, ...] | None = None, default: Any = _REQUIRED,
+             nil: bool = False) -> Any:
+        value = self.obj.get(name, _ABSENT)
+        if value is _ABSENT:
+            return self._absent(name, default)
+        if value is None and nil:
+            return None
+        if type(value) is not str:
+            raise self.fail(f"field {name!r} must be a string, got {describe(value)}")
         if choices is not None and value not in choices:
-            raise DecodeError(f"{self.what}: field {name!r} must be one of {', '.join(choices)}, got {value!r}",
-                              self.seq)
+            raise self.fail(f"field {name!r} must be one of {', '.join(choices)}, got {describe(value)}")
         return value
+
+    def boolean(self, name: str, default: Any = _REQUIRED) -> Any:
+        value = self.obj.get(name, _ABSENT)
+        if value is _ABSENT:
+            return self._absent(name, default)
+        if type(value) is not bool:
+            raise self.fail(f"field {name!r} must be true or false, got {describe(value)}")
+        return value
+
+    def array(self, name: str) -> list[Any]:
+        value = self.obj.get(name, _ABSENT)
+        if value is _ABSENT:
+            return self._absent(name, _REQUIRED)  # type: ignore[no-any-return]
+        if type(value) is not list:
+            raise self.fail(f"field {name!r} must be a list, got {describe(value)}")
+        return value  # type: ignore[no-any-return]
+
+    def numbers(self, name: str, lengths: tuple[int, ...], default: Any = _REQUIRED, nil: bool = False) -> Any:
+        """A list of finite numbers, as a tuple of floats, of one of ``lengths``."""
+        value = self.obj.get(name, _ABSENT)
+        if value is _ABSENT:
+            return self._absent(name, default)
+        if value is None and nil:
+            return None
+        if type(value) is not list or len(value) not in lengths:
+            raise self.fail(f"field {name!r} must be a list of {' or '.join(map(str, lengths))} numbers, "
+                            f"got {describe(value)}")
+        return tuple([self._finite(name, v) for v in value])
+
+    def integers(self, name: str, length: int) -> tuple[int, ...]:
+        value = self.obj.get(name, _ABSENT)
+        if value is _ABSENT:
+            return self._absent(name, _REQUIRED)  # type: ignore[no-any-return]
+        if (type(value) is not list or len(value) != length
+                or not all(type(v) is int and INT64_MIN <= v <= INT64_MAX for v in value)):
+            raise self.fail(f"field {name!r} must be a list of {length} signed 64-bit integers, got {describe(value)}")
+        return tuple(value)
+
+    def table(self, name: str, booleans: bool = False, default: Any = _REQUIRED) -> Any:
+        """A map of names to finite numbers (and booleans, if ``booleans``), as a new dict."""
+        value = self.obj.get(name, _ABSENT)
+        if value is _ABSENT:
+            return self._absent(name, default)
+        if type(value) is not dict:
+            raise self.fail(f"field {name!r} must be a map, got {describe(value)}")
+        for key, item in value.items():
+            kind = type(item)
+            if not ((kind is int and INT64_MIN <= item <= INT64_MAX) or (kind is float and math.isfinite(item))
+                    or (kind is bool and booleans)):
+                what = "a finite number or a boolean" if booleans else "a finite number"
+                raise self.fail(f"field {name!r}: {describe(key)} must be {what}, got {describe(item)}")
+        return dict(value)
 
 
 # --- commands -------------------------------------------------------------------
@@ -282,27 +489,21 @@ def encode_halt(seq: int | None = None) -> bytes:
 def decode_command(name: str, data: bytes) -> SetPosition | SetVelocity | Halt:
     """A command payload to the controller's command value (``name`` from the key)."""
     obj = unpack(data, MAX_COMMAND_BYTES)
+    if name not in COMMAND_FIELDS:
+        raise DecodeError(f"unknown command {describe(name)} (known: {', '.join(COMMANDS)})", _seq_of(obj))
+    r = _Reader(obj, name, COMMAND_FIELDS[name])
+    seq = r.integer("seq", None)
     if name == "setPosition":
-        r = _Reader(obj, name, COMMAND_FIELDS[name])
-        seq = r.integer("seq", required=False)
-        v_max = r.number("v_max", required=False)
+        v_max = r.number("v_max", None)
         if v_max is not None and v_max <= 0:
-            raise DecodeError(f"setPosition: v_max must be > 0, got {v_max!r}", seq)
-        return SetPosition(r.number("x"), r.number("y"), r.number("h", required=False),  # type: ignore[arg-type]
-                           v_max_mps=v_max, seq=seq)
+            raise r.fail(f"v_max must be > 0, got {describe(v_max)}")
+        return SetPosition(r.number("x"), r.number("y"), r.number("h", None), v_max_mps=v_max, seq=seq)
     if name == "setVelocity":
-        r = _Reader(obj, name, COMMAND_FIELDS[name])
-        seq = r.integer("seq", required=False)
-        ttl = r.number("ttl", required=False)
-        if ttl is None:
-            ttl = DEFAULT_TTL_S
+        ttl = r.number("ttl", DEFAULT_TTL_S)
         if not 0 < ttl <= MAX_TTL_S:
-            raise DecodeError(f"setVelocity: ttl must be in (0, {MAX_TTL_S}] s, got {ttl!r}", seq)
-        return SetVelocity(r.number("v"), r.number("angle"), seq=seq, ttl_s=ttl)  # type: ignore[arg-type]
-    if name == "halt":
-        r = _Reader(obj, name, COMMAND_FIELDS[name])
-        return Halt(seq=r.integer("seq", required=False))
-    raise DecodeError(f"unknown command {name!r} (known: {', '.join(COMMANDS)})", _seq_of(obj))
+            raise r.fail(f"ttl must be in (0, {MAX_TTL_S}] s, got {describe(ttl)}")
+        return SetVelocity(r.number("v"), r.number("angle"), seq=seq, ttl_s=ttl)
+    return Halt(seq=seq)
 
 
 # --- vision -----------------------------------------------------------------------
@@ -340,30 +541,30 @@ class VisionFrame:
     def decode(data: bytes) -> "VisionFrame":
         obj = unpack(data, MAX_FRAME_BYTES)
         r = _Reader(obj, "vision frame", VisionFrame.FIELDS + ("ver",))
-        robots = obj.get("robots")
-        if not isinstance(robots, list):
-            raise DecodeError("vision frame: field 'robots' must be a list")
-        dets = []
-        for i, item in enumerate(robots):
-            if not isinstance(item, dict):
-                raise DecodeError(f"vision frame: robots[{i}] must be a map")
-            d = _Reader(item, f"vision frame robots[{i}]", VisionFrame.DETECTION_FIELDS)
-            team = d.text("team", TEAMS)
-            rid = d.integer("id")
-            if not 0 <= rid <= MAX_ROBOT_ID:  # type: ignore[operator]
-                raise DecodeError(f"vision frame robots[{i}]: id must be 0-{MAX_ROBOT_ID}, got {rid}")
-            conf = d.number("conf", required=False)
-            dets.append(Detection(team, rid, d.number("x"), d.number("y"), d.number("h"),  # type: ignore[arg-type]
-                                  1.0 if conf is None else conf))
-        return VisionFrame(r.integer("frame"), r.integer("camera"), r.number("t_capture"),  # type: ignore[arg-type]
-                           r.number("t_sent"), tuple(dets))  # type: ignore[arg-type]
+        return VisionFrame(r.integer("frame"), r.integer("camera"), r.number("t_capture"), r.number("t_sent"),
+                           tuple([_detection(i, item) for i, item in enumerate(r.array("robots"))]))
+
+
+def _detection(i: int, item: Any) -> Detection:
+    if type(item) is not dict:
+        raise DecodeError(f"vision frame: robots[{i}] must be a map, got {describe(item)}")
+    d = _Reader(item, f"vision frame robots[{i}]", VisionFrame.DETECTION_FIELDS)
+    conf = d.number("conf", 1.0)
+    if not 0.0 <= conf <= 1.0:
+        raise d.fail(f"field 'conf' must be in [0, 1], got {describe(conf)}")
+    return Detection(d.text("team", TEAMS), d.integer("id", lo=0, hi=MAX_ROBOT_ID),
+                     d.number("x"), d.number("y"), d.number("h"), conf)
 
 
 # --- robot telemetry -----------------------------------------------------------------
 
 @dataclass(frozen=True, slots=True)
 class State:
-    """A robot's telemetry (``racbot/robot/<team>/<id>/state``)."""
+    """A robot's telemetry (``racbot/robot/<team>/<id>/state``).
+
+    ``fault_reason`` says why the robot is in mode ``fault`` (None otherwise);
+    it is cut to MAX_FAULT_REASON_BYTES on encode.
+    """
 
     t: float
     team: str
@@ -384,26 +585,42 @@ class State:
     vision_age: float | None = None
     gating: dict[str, int] = field(default_factory=dict)
     loop: dict[str, float] = field(default_factory=dict)
+    fault_reason: str | None = None
 
     FIELDS = ("t", "team", "id", "mode", "pose", "vel", "target", "localized", "cov", "ref", "error",
-              "vel_desired", "torque", "theta_v", "theta_w", "arrived", "vision_age", "gating", "loop")
+              "vel_desired", "torque", "theta_v", "theta_w", "arrived", "vision_age", "gating", "loop",
+              "fault_reason")
 
     def encode(self) -> bytes:
-        return pack({name: getattr(self, name) for name in self.FIELDS})
+        msg = {name: getattr(self, name) for name in self.FIELDS}
+        if self.fault_reason is not None:
+            msg["fault_reason"] = _fit(self.fault_reason, MAX_FAULT_REASON_BYTES)
+        return pack(msg)
 
     @staticmethod
     def decode(data: bytes) -> "State":
-        obj = unpack(data, MAX_FRAME_BYTES)
-        missing = [k for k in ("t", "team", "id", "mode", "pose", "vel", "target") if k not in obj]
-        if missing:
-            raise DecodeError(f"state: missing field {missing[0]!r}")
-        values = {k: obj[k] for k in State.FIELDS if k in obj}
-        for name in ("pose", "vel", "cov", "ref", "error", "vel_desired", "torque", "theta_v", "theta_w"):
-            if name in values:
-                values[name] = tuple(values[name])
-        if values.get("target") is not None:
-            values["target"] = tuple(values["target"])
-        return State(**values)
+        """Every field this version knows is checked; fields it does not know are ignored."""
+        r = _Reader(unpack(data, MAX_FRAME_BYTES), "state", None, side="client")
+        d = _STATE_DEFAULTS
+        return State(
+            t=r.number("t"), team=r.text("team", TEAMS), id=r.integer("id", lo=0, hi=MAX_ROBOT_ID),
+            mode=r.text("mode", MODES), pose=r.numbers("pose", (3,)), vel=r.numbers("vel", (2,)),
+            target=r.numbers("target", (3,), nil=True), localized=r.boolean("localized"),
+            cov=r.numbers("cov", (0, 9), d["cov"]), ref=r.numbers("ref", (5,), d["ref"]),
+            error=r.numbers("error", (3,), d["error"]), vel_desired=r.numbers("vel_desired", (2,), d["vel_desired"]),
+            torque=r.numbers("torque", (2,), d["torque"]), theta_v=r.numbers("theta_v", (3,), d["theta_v"]),
+            theta_w=r.numbers("theta_w", (3,), d["theta_w"]), arrived=r.boolean("arrived", d["arrived"]),
+            vision_age=r.number("vision_age", None, nil=True), gating=r.table("gating", default={}),
+            loop=r.table("loop", default={}), fault_reason=r.text("fault_reason", default=None, nil=True),
+        )
+
+
+def _defaults(cls: type) -> dict[str, Any]:
+    """A dataclass's plain field defaults (with slots, ``cls.name`` is the slot, not the default)."""
+    return {f.name: f.default for f in fields(cls) if f.default is not MISSING}
+
+
+_STATE_DEFAULTS = _defaults(State)
 
 
 @dataclass(frozen=True, slots=True)
@@ -419,40 +636,50 @@ class Event:
     FIELDS = ("t", "kind", "seq", "reason", "command")
 
     def encode(self) -> bytes:
-        return pack({"t": self.t, "kind": self.kind, "seq": self.seq, "reason": self.reason,
-                     "command": self.command})
+        """At most MAX_COMMAND_BYTES: a reason too long for that is cut, with an ellipsis."""
+        msg = {"t": self.t, "kind": self.kind, "seq": self.seq, "reason": _fit(self.reason, MAX_COMMAND_BYTES),
+               "command": self.command}
+        data = pack(msg)
+        excess = len(data) - MAX_COMMAND_BYTES
+        if excess > 0:  # a shorter string never has a longer header, so one cut is enough
+            msg["reason"] = _fit(msg["reason"], len(msg["reason"].encode("utf-8")) - excess)
+            data = pack(msg)
+            if len(data) > MAX_COMMAND_BYTES:
+                raise ValueError(f"event: {len(data)} bytes even with an empty reason (kind or command too long)")
+        return data
 
     @staticmethod
     def decode(data: bytes) -> "Event":
-        obj = unpack(data, MAX_COMMAND_BYTES * 4)
-        r = _Reader(obj, "event", ("t", "kind", "seq", "reason", "command", "ver"))
-        command = obj.get("command")
-        return Event(r.number("t"), r.text("kind", EVENT_KINDS), obj.get("seq"), r.text("reason"),  # type: ignore[arg-type]
-                     command if isinstance(command, str) else None)
+        """Every field this version knows is checked; fields it does not know are ignored."""
+        r = _Reader(unpack(data, MAX_COMMAND_BYTES), "event", None, side="client")
+        return Event(r.number("t"), r.text("kind", EVENT_KINDS), r.integer("seq", None, nil=True),
+                     r.text("reason"), r.text("command", COMMANDS, default=None, nil=True))
 
 
 # --- the simulated drive ----------------------------------------------------------------
 
 @dataclass(frozen=True, slots=True)
 class Torque:
-    """Robot -> field: wheel torques (N·m) to apply from now on."""
+    """Robot -> field: wheel torques (N·m) to apply from now on; ``brake``: hold the wheels still instead."""
 
     t: float
     left: float
     right: float
+    brake: bool = False
+
+    FIELDS = ("t", "tau", "brake", "ver")
 
     def encode(self) -> bytes:
-        return pack({"t": self.t, "tau": [self.left, self.right]})
+        msg: dict[str, Any] = {"t": self.t, "tau": [self.left, self.right]}
+        if self.brake:
+            msg["brake"] = True
+        return pack(msg)
 
     @staticmethod
     def decode(data: bytes) -> "Torque":
-        obj = unpack(data, MAX_COMMAND_BYTES)
-        r = _Reader(obj, "torque", ("t", "tau"))
-        tau = obj.get("tau")
-        if (not isinstance(tau, list) or len(tau) != 2
-                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in tau)):
-            raise DecodeError("torque: field 'tau' must be two finite numbers [left, right]")
-        return Torque(r.number("t"), float(tau[0]), float(tau[1]))  # type: ignore[arg-type]
+        r = _Reader(unpack(data, MAX_COMMAND_BYTES), "torque", Torque.FIELDS, side="field")
+        left, right = r.numbers("tau", (2,))
+        return Torque(r.number("t"), left, right, r.boolean("brake", False))
 
 
 @dataclass(frozen=True, slots=True)
@@ -463,18 +690,16 @@ class Encoder:
     left: int
     right: int
 
+    FIELDS = ("t", "counts", "ver")
+
     def encode(self) -> bytes:
         return pack({"t": self.t, "counts": [self.left, self.right]})
 
     @staticmethod
     def decode(data: bytes) -> "Encoder":
-        obj = unpack(data, MAX_COMMAND_BYTES)
-        r = _Reader(obj, "encoder", ("t", "counts"))
-        counts = obj.get("counts")
-        if (not isinstance(counts, list) or len(counts) != 2
-                or not all(isinstance(v, int) and not isinstance(v, bool) for v in counts)):
-            raise DecodeError("encoder: field 'counts' must be two integers [left, right]")
-        return Encoder(r.number("t"), counts[0], counts[1])  # type: ignore[arg-type]
+        r = _Reader(unpack(data, MAX_COMMAND_BYTES), "encoder", Encoder.FIELDS)
+        left, right = r.integers("counts", 2)
+        return Encoder(r.number("t"), left, right)
 
 
 @dataclass(frozen=True, slots=True)
@@ -487,15 +712,16 @@ class Truth:
     pose: tuple[float, float, float]
     vel: tuple[float, float]
 
+    FIELDS = ("t", "team", "id", "pose", "vel", "ver")
+
     def encode(self) -> bytes:
         return pack({"t": self.t, "team": self.team, "id": self.id, "pose": list(self.pose), "vel": list(self.vel)})
 
     @staticmethod
     def decode(data: bytes) -> "Truth":
-        obj = unpack(data, MAX_COMMAND_BYTES)
-        r = _Reader(obj, "truth", ("t", "team", "id", "pose", "vel"))
-        return Truth(r.number("t"), r.text("team", TEAMS), r.integer("id"),  # type: ignore[arg-type]
-                     tuple(obj["pose"]), tuple(obj["vel"]))  # type: ignore[arg-type]
+        r = _Reader(unpack(data, MAX_COMMAND_BYTES), "truth", Truth.FIELDS, side="client")
+        return Truth(r.number("t"), r.text("team", TEAMS), r.integer("id", lo=0, hi=MAX_ROBOT_ID),
+                     r.numbers("pose", (3,)), r.numbers("vel", (2,)))
 
 
 @dataclass(frozen=True, slots=True)
@@ -526,26 +752,18 @@ class Disturb:
 
     @staticmethod
     def decode(data: bytes) -> "Disturb":
-        obj = unpack(data, MAX_COMMAND_BYTES)
-        r = _Reader(obj, "disturb", Disturb.FIELDS + ("ver",))
-        values: dict[str, Any] = {"kind": r.text("kind", DISTURBANCES), "team": r.text("team", TEAMS),
-                                  "id": r.integer("id")}
-        if "side" in obj:
-            values["side"] = r.text("side", ("left", "right"))
-        for name in ("duration", "ix", "iy", "force", "ratio"):
-            if name in obj:
-                values[name] = r.number(name)
-        if "anchor" in obj:
-            anchor = obj["anchor"]
-            if not (isinstance(anchor, list) and len(anchor) == 2
-                    and all(isinstance(v, (int, float)) and math.isfinite(v) for v in anchor)):
-                raise DecodeError("disturb: field 'anchor' must be [x, y]")
-            values["anchor"] = (float(anchor[0]), float(anchor[1]))
-        if not 0 <= values["id"] <= MAX_ROBOT_ID:
-            raise DecodeError(f"disturb: id must be 0-{MAX_ROBOT_ID}")
-        if values.get("duration", 1.0) < 0 or not 0 <= values.get("ratio", 0.5) < 1:
-            raise DecodeError("disturb: duration must be >= 0 and ratio in [0, 1)")
-        return Disturb(**values)
+        r = _Reader(unpack(data, MAX_COMMAND_BYTES), "disturb", Disturb.FIELDS + ("ver",), side="field")
+        d = _DISTURB_DEFAULTS
+        msg = Disturb(r.text("kind", DISTURBANCES), r.text("team", TEAMS), r.integer("id", lo=0, hi=MAX_ROBOT_ID),
+                      side=r.text("side", ("left", "right"), d["side"]), duration=r.number("duration", d["duration"]),
+                      ix=r.number("ix", d["ix"]), iy=r.number("iy", d["iy"]), force=r.number("force", d["force"]),
+                      anchor=r.numbers("anchor", (2,), d["anchor"]), ratio=r.number("ratio", d["ratio"]))
+        if msg.duration < 0 or not 0 <= msg.ratio < 1:
+            raise r.fail("duration must be >= 0 and ratio in [0, 1)")
+        return msg
+
+
+_DISTURB_DEFAULTS = _defaults(Disturb)
 
 
 # --- run-time configuration ---------------------------------------------------------------
@@ -559,15 +777,12 @@ def decode_config_set(data: bytes | None) -> dict[str, float | int | bool]:
     """The changes of a config query; an empty payload is a plain get."""
     if not data:
         return {}
-    obj = unpack(data, MAX_COMMAND_BYTES)
-    _Reader(obj, "config", ("set", "ver"))
-    changes = obj.get("set", {})
-    if not isinstance(changes, dict) or not all(isinstance(k, str) and "." in k for k in changes):
-        raise DecodeError("config: 'set' must map 'section.key' names to values")
-    for key, value in changes.items():
-        if not isinstance(value, (int, float, bool)) or (isinstance(value, float) and not math.isfinite(value)):
-            raise DecodeError(f"config: {key} must be a finite number or a boolean")
-    return changes
+    r = _Reader(unpack(data, MAX_COMMAND_BYTES), "config", ("set", "ver"))
+    changes = r.table("set", booleans=True, default={})
+    for key in changes:
+        if "." not in key:
+            raise r.fail(f"'set' must map 'section.key' names to values, got {describe(key)}")
+    return changes  # type: ignore[no-any-return]
 
 
 def encode_config_reply(ok: bool, config: Mapping[str, Any], reason: str = "") -> bytes:
@@ -575,5 +790,6 @@ def encode_config_reply(ok: bool, config: Mapping[str, Any], reason: str = "") -
 
 
 def decode_config_reply(data: bytes) -> tuple[bool, dict[str, Any], str]:
-    obj = unpack(data, 64 * 1024)
-    return bool(obj.get("ok")), dict(obj.get("config", {})), str(obj.get("reason", ""))
+    """``(ok, config, reason)``; fields this version does not know are ignored."""
+    r = _Reader(unpack(data, MAX_FRAME_BYTES), "config reply", None, side="client")
+    return r.boolean("ok"), r.table("config", booleans=True), r.text("reason", default="")

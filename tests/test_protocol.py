@@ -76,7 +76,18 @@ def test_limits_in_the_document_are_the_codes():
     limits = _section("## Limits and versions")
     assert f"**{wire.MAX_COMMAND_BYTES} bytes**" in limits
     assert f"**{wire.MAX_FRAME_BYTES} bytes**" in limits
+    assert f"at most **{wire.MAX_DEPTH} levels** of maps and lists" in limits
     assert f"setVelocity `ttl` {wire.DEFAULT_TTL_S} s by default, at most {wire.MAX_TTL_S} s" in limits
+    assert f"at most {wire.MAX_FAULT_REASON_BYTES} bytes" in _section("### State")
+    assert f"At most {wire.MAX_COMMAND_BYTES} bytes" in _section("### Event (")
+
+
+def test_sim_message_tables_match_the_codecs():
+    rows = {row[0].split(" (")[0]: row[1] for row in _table_rows(_section("## The simulated field"))}
+    documented = {name: tuple(re.findall(r"`([a-z_]+)`", text)) for name, text in rows.items()}
+    assert documented == {"Torque": wire.Torque.FIELDS[:-1], "Encoder": wire.Encoder.FIELDS[:-1],
+                          "Truth": wire.Truth.FIELDS[:-1], "Disturb": wire.Disturb.FIELDS}
+    assert all(cls.FIELDS[-1] == "ver" for cls in (wire.Torque, wire.Encoder, wire.Truth))
 
 
 def _hex_blocks() -> list[bytes]:
@@ -126,9 +137,13 @@ def test_state_event_torque_encoder_truth_disturb_round_trip():
     state = wire.State(1.0, "blue", 2, "position", (1.0, 2.0, 0.5), (0.1, 0.2), (0.0, 0.0, 1.0),
                        gating={"applied": 3}, loop={"lateness_p99": 0.001})
     assert wire.State.decode(state.encode()) == state
+    fault = wire.State(1.0, "blue", 2, "fault", (1.0, 2.0, 0.5), (0.0, 0.0), None,
+                       fault_reason="encoder jump of 2.130 m in one tick")
+    assert wire.State.decode(fault.encode()) == fault
     event = wire.Event(2.0, "arrived", 5, "within tolerance", None)
     assert wire.Event.decode(event.encode()) == event
     assert wire.Torque.decode(wire.Torque(1.0, 0.1, -0.2).encode()) == wire.Torque(1.0, 0.1, -0.2)
+    assert wire.Torque.decode(wire.Torque(1.0, 0.0, 0.0, brake=True).encode()).brake is True
     assert wire.Encoder.decode(wire.Encoder(1.0, 12, -40).encode()) == wire.Encoder(1.0, 12, -40)
     truth = wire.Truth(1.0, "yellow", 1, (0.5, 0.5, 3.0), (0.0, 1.0))
     assert wire.Truth.decode(truth.encode()) == truth
@@ -136,39 +151,74 @@ def test_state_event_torque_encoder_truth_disturb_round_trip():
     assert wire.Disturb.decode(d.encode()) == d
 
 
+# (payload, a fragment of the reason that protocol.md's rejection table shows, the seq the rejection carries)
 BAD = [
-    (b"\xc1\x00", "not valid MessagePack"),
-    (msgpack.packb([1, 2]), "must be a MessagePack map"),
-    (msgpack.packb({"x": 1.0, "seq": 4}), "missing field 'y'"),
-    (msgpack.packb({"x": 1.0, "y": 1.0, "z": 0.0, "seq": 4}), "unknown field 'z'"),
-    (msgpack.packb({"x": "one", "y": 1.0, "seq": 4}), "must be a number"),
-    (msgpack.packb({"x": math.nan, "y": 1.0, "seq": 4}), "must be finite"),
-    (msgpack.packb({"x": math.inf, "y": 1.0, "seq": 4}), "must be finite"),
-    (msgpack.packb({"x": 1.0, "y": 1.0, "ver": 2, "seq": 4}), "unsupported protocol version 2"),
-    (msgpack.packb({"x": 1.0, "y": 1.0, "seq": 4, "pad": "a" * 2000}), "exceeds the 1024-byte limit"),
+    (b"\xc1\x00", "not valid MessagePack", None),
+    (msgpack.packb([1, 2]), "must be a MessagePack map", None),
+    (msgpack.packb({"x": 1.0, "seq": 4}), "missing field 'y'", 4),
+    (msgpack.packb({"x": 1.0, "y": 1.0, "z": 0.0, "seq": 4}), "unknown field 'z'", 4),
+    (msgpack.packb({"x": "one", "y": 1.0, "seq": 4}), "must be a number", 4),
+    (msgpack.packb({"x": math.nan, "y": 1.0, "seq": 4}), "must be finite", 4),
+    (msgpack.packb({"x": math.inf, "y": 1.0, "seq": 4}), "must be finite", 4),
+    (msgpack.packb({"x": 1.0, "y": 1.0, "ver": 2, "seq": 4}), "unsupported protocol version 2", 4),
+    (msgpack.packb({"x": 1.0, "y": 1.0, "seq": 4, "pad": "a" * 2000}), "exceeds the 1024-byte limit", None),
+    (msgpack.packb({"x": 1.0, "y": 1.0, "ver": 1.0, "seq": 4}), "field 'ver' must be an integer, got ", 4),
+    (msgpack.packb({"x": 1.0, "y": 1.0, "ver": True, "seq": 4}), "field 'ver' must be an integer, got ", 4),
+    (msgpack.packb({"x": 1.0, "y": 1.0, "ver": "1", "seq": 4}), "field 'ver' must be an integer, got ", 4),
+    (msgpack.packb({"x": 1.0, "y": 1.0, "seq": 2**64 - 1}), "must be a signed 64-bit integer", None),
+    (b"\x83\xa1x\x01\xa1x\x02\xa3seq\x04", "duplicate field 'x'", None),
+    (b"\x81\xa3seq" + b"\x91" * 1000 + b"\xc0", "payload nests deeper than 8 levels", None),
+    (b"\x82\xa3seq\x04\xa1y" + b"\x91" * 1000 + b"\xc0", "payload nests deeper than 8 levels", 4),
+    (b"\x82\xa3seq\x04\x01\x02", "field names must be strings", None),
+    (msgpack.packb({"x": 1.0, "y": 1.0, "seq": 4, "z": b"abcd"}, use_bin_type=True), "got bin of 4 bytes", 4),
 ]
 
 
-@pytest.mark.parametrize("payload, fragment", BAD)
-def test_bad_commands_raise_a_readable_reason_with_the_seq(payload, fragment):
+@pytest.mark.parametrize("payload, fragment, seq", BAD)
+def test_bad_commands_raise_a_readable_reason_with_the_seq(payload, fragment, seq):
     with pytest.raises(wire.DecodeError) as info:
         wire.decode_command("setPosition", payload)
     assert fragment in info.value.reason
-    readable = isinstance(_try_unpack(payload), dict) and len(payload) <= wire.MAX_COMMAND_BYTES
-    assert info.value.seq == (4 if readable else None)
-
-
-def _try_unpack(payload: bytes) -> object:
-    try:
-        return msgpack.unpackb(payload)
-    except Exception:
-        return None
+    assert info.value.seq == seq
 
 
 def test_every_documented_rejection_reason_matches_the_code():
     table = _section("## Rejections")
-    for _, fragment in BAD:
+    for _, fragment, _ in BAD:
         assert fragment in table, fragment
+
+
+# Each wire-level row of protocol.md's rejection table: the command and payload that produce its example.
+WIRE_ROWS = {
+    "larger than the size limit (not decoded)": ("setPosition", msgpack.packb({"pad": "a" * 1992})),
+    "not MessagePack": ("setPosition", b"\xc1"),
+    "not a map": ("setPosition", msgpack.packb([1, 2])),
+    "missing field": ("setPosition", msgpack.packb({"x": 1.0})),
+    "unknown field": ("setPosition", msgpack.packb({"x": 1.0, "y": 1.0, "z": 0.0})),
+    "wrong type": ("setVelocity", msgpack.packb({"v": "fast", "angle": 0.0})),
+    "NaN or infinite": ("setPosition", msgpack.packb({"x": math.nan, "y": 1.0})),
+    "unsupported version": ("setPosition", msgpack.packb({"x": 1.0, "y": 1.0, "ver": 2})),
+    "version not an integer": ("setPosition", msgpack.packb({"x": 1.0, "y": 1.0, "ver": 1.0})),
+    "seq outside 64 bits": ("halt", msgpack.packb({"seq": 2**64 - 1})),
+    "nested too deep": ("halt", b"\x81\xa3seq" + b"\x91" * 1000 + b"\xc0"),
+    "duplicate field": ("setPosition", b"\x82\xa1x\x01\xa1x\x02"),
+    "field name not a string": ("halt", b"\x81\x01\x02"),
+    "bin or ext value": ("halt", msgpack.packb({"seq": b"abcd"}, use_bin_type=True)),
+    "unknown command": ("jump", msgpack.packb({})),
+    "ttl out of range": ("setVelocity", msgpack.packb({"v": 0.3, "angle": 0.0, "ttl": 9.0})),
+    "v_max not positive": ("setPosition", msgpack.packb({"x": 1.0, "y": 1.0, "v_max": -1.0})),
+}
+# The rows the controller answers (the payload decoded; the command cannot be honoured now).
+CONTROLLER_ROWS = {"target outside the field", "too fast", "no pose yet", "wrong mode"}
+
+
+def test_every_wire_level_rejection_row_is_exactly_what_the_decoder_says():
+    rows = {row[0]: row[1].strip("`") for row in _table_rows(_section("## Rejections"))}
+    assert set(rows) == set(WIRE_ROWS) | CONTROLLER_ROWS
+    for cause, (name, payload) in WIRE_ROWS.items():
+        with pytest.raises(wire.DecodeError) as info:
+            wire.decode_command(name, payload)
+        assert info.value.reason == rows[cause], cause
 
 
 @given(st.binary(max_size=64))
