@@ -4,7 +4,7 @@ Every value carries its unit in its name.  A config can only be built valid:
 ``__post_init__`` rejects non-finite and out-of-range values with a message
 naming the field.  ``load_config(path)`` reads a TOML file with one table per
 dataclass (``[robot]``, ``[limits]``, ``[kinematic]``, ``[adaptive]``,
-``[estimator]``, ``[field]``, ``[tolerance]``); a table or key left out keeps
+``[estimator]``, ``[field]``, ``[tolerance]``, ``[safety]``); a table or key left out keeps
 the default.  ``default_config()`` loads ``robots/default.toml`` shipped with
 the package.
 """
@@ -234,6 +234,37 @@ class Tolerance:
 
 
 @dataclass(frozen=True, slots=True)
+class SafetyParams:
+    """What the controller does when the reference, the estimate or the clock misbehave.
+
+    ``replan_lag_m``: a setPosition whose reference is farther than this from
+    the estimate (blocked wheels, a push, a vision correction) is planned
+    again from the estimate; so is a halt's hold.  ``replan_lag_rad``: the
+    same for the heading while the path runs.  ``stall_s``: a gap between
+    ticks longer than this (the process was frozen or starved) drops the
+    running command and brakes.  The control law's dt is clamped to
+    [``dt_min_s``, ``dt_max_periods`` control periods].  Field boundary: the
+    desired speed towards an edge is limited so the robot stops, braking at
+    ``d_max`` after ``boundary_lag_s`` of loop lag, with its centre
+    ``boundary_margin_m`` inside the field's outer edge.
+    """
+
+    replan_lag_m: float = 0.1
+    replan_lag_rad: float = 0.5
+    stall_s: float = 0.5
+    dt_min_s: float = 1e-4
+    dt_max_periods: float = 2.0
+    boundary_margin_m: float = 0.02
+    boundary_lag_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        _check(self, positive=("replan_lag_m", "replan_lag_rad", "stall_s", "dt_min_s", "dt_max_periods"),
+               non_negative=("boundary_margin_m", "boundary_lag_s"))
+        if self.dt_max_periods < 1.0:
+            raise ConfigError("SafetyParams.dt_max_periods must be >= 1 (a tick is one period long)")
+
+
+@dataclass(frozen=True, slots=True)
 class ControllerConfig:
     """Everything a robot's controller needs; one TOML file."""
 
@@ -244,10 +275,13 @@ class ControllerConfig:
     estimator: EstimatorParams = dataclasses.field(default_factory=EstimatorParams)
     field: FieldParams = dataclasses.field(default_factory=FieldParams)
     tolerance: Tolerance = dataclasses.field(default_factory=Tolerance)
+    safety: SafetyParams = dataclasses.field(default_factory=SafetyParams)
     control_rate_hz: float = DEFAULT_CONTROL_RATE_HZ
 
     def __post_init__(self) -> None:
         _check(self, positive=("control_rate_hz",))
+        if self.safety.stall_s <= self.safety.dt_max_periods / self.control_rate_hz:
+            raise ConfigError("safety.stall_s must exceed the largest dt (dt_max_periods control periods)")
 
     def replace(self, **sections: Any) -> "ControllerConfig":
         """A copy with some sections replaced (each a dataclass or a mapping of changes)."""

@@ -1,15 +1,36 @@
 """The controller: every block of the paper's Fig. 1, one ``tick`` at a time.
 
 State: the command mode (``Mode``), the planner, the estimator, the terminal
-regulator, both adaptive channels and a short window of encoder counts.
-Inputs per tick: the time ``now_s``, the absolute encoder counts
-``(left, right)``, the vision poses and the commands received since the last
-tick.  Outputs: wheel torques (N·m), a :class:`Snapshot` of the state and the
-:class:`Event` list (accepted, rejected, arrived, halted, fault).
+regulator, the output limiter, both adaptive channels and a short window of
+encoder counts.  Inputs per tick: the time ``now_s`` (monotonic seconds), the
+absolute encoder counts ``(left, right)``, the vision poses and the commands
+received since the last tick; between ticks ``fault``, ``recover`` and
+``reconfigure``.  Outputs: wheel torques (N·m) or ``brake`` (hold the
+wheels), a :class:`Snapshot` of the state and the :class:`Event` list
+(accepted, rejected, arrived, halted, timeout, fault).
 
 The command modes are a table, ``TRANSITIONS[(mode, command)] -> mode``; a
 command with no entry leaves the mode unchanged and is rejected with the
 reason in ``REFUSALS``.  Nothing here reads a clock or does I/O.
+
+Safety, whatever the reference, the estimate or the clock do
+(``config.SafetyParams``):
+
+- every halt (a command, a setVelocity timeout, a stalled loop, the re-arm
+  of a fault) brakes from the *estimated pose and the measured velocities*
+  at d_max / alpha_max and holds where that brake ends;
+- the desired velocities obey the speed, field-boundary and rate limits of
+  ``kinematic.OutputLimiter``;
+- a setPosition (or a halt's hold) whose reference runs more than
+  ``replan_lag_m`` from the estimate (or ``replan_lag_rad`` in heading while
+  the path runs) is planned again from the estimate (``Snapshot.replans``);
+- dt is clamped; a gap between ticks longer than ``stall_s`` drops the
+  running command and brakes (its ``halted`` event says so);
+- an encoder jump is dropped and the count window re-baselined in every mode;
+- ``fault`` holds the wheels (``TickResult.brake``) and says why
+  (``Snapshot.fault_reason``);
+- of many motion commands in one tick every one is answered in order, but
+  only the last one accepted is planned.
 """
 
 from __future__ import annotations
@@ -25,7 +46,7 @@ from racbot.server.commands import Command, Halt, SetPosition, SetVelocity, Visi
 from racbot.server.config import ControllerConfig
 from racbot.server.estimator import EstimatorStats, PoseEstimator
 from racbot.server.geometry import Pose, pose_error, wrap_angle
-from racbot.server.kinematic import TerminalRegulator, kanayama
+from racbot.server.kinematic import OutputLimiter, TerminalRegulator, kanayama
 from racbot.server.planner import Planner, Reference
 
 
@@ -40,9 +61,10 @@ class Mode(str, Enum):
 
 # The members again as module constants, for the tick: looking a member up on an
 # Enum class costs about 0.2 µs in Python 3.11, and the tick compares modes often.
-_POSITION, _VELOCITY = Mode.POSITION, Mode.VELOCITY
+_IDLE, _POSITION, _VELOCITY = Mode.IDLE, Mode.POSITION, Mode.VELOCITY
 _HALTING, _HALTED, _FAULT = Mode.HALTING, Mode.HALTED, Mode.FAULT
 _INACTIVE = frozenset((Mode.IDLE, Mode.FAULT))  # no reference is tracked
+_FOLLOWED = frozenset((Mode.POSITION, Mode.HALTING, Mode.HALTED))  # a lagging reference is re-planned
 
 COMMAND_NAMES: dict[type, str] = {SetPosition: "setPosition", SetVelocity: "setVelocity", Halt: "halt"}
 
@@ -68,9 +90,7 @@ REFUSALS: dict[Mode, str] = {
     Mode.FAULT: "robot is in fault; send halt to re-arm it",
 }
 
-# Desired velocities are clipped to this multiple of the planner's limits, so
-# feedback can catch up with the reference but never asks for the impossible.
-_FEEDBACK_HEADROOM = 1.25
+_RUNNING = frozenset((Mode.POSITION, Mode.VELOCITY, Mode.HALTING))  # a stall drops or re-anchors these
 # How far a velocity-mode reference may run ahead of a stuck robot (m).
 _VELOCITY_LEAD_MAX_M = 0.05
 # Encoder increments faster than this multiple of v_max are a sensor fault,
@@ -85,6 +105,7 @@ _RATE_FILTER_S = 0.015
 _ARRIVAL_DWELL_S = 0.1
 # Reported before the first vision frame (``Snapshot.localized`` is False).
 _UNKNOWN_POSE = Pose(0.0, 0.0, 0.0)
+_HALTED_REASON = "robot stopped and holds its pose"
 
 
 @dataclass(frozen=True, slots=True)
@@ -123,6 +144,8 @@ class Snapshot(NamedTuple):
     terminal: bool
     vision_age_s: float | None
     estimator: EstimatorStats
+    fault_reason: str | None = None  # why the mode is fault; None in every other mode
+    replans: int = 0                 # references re-planned from the estimate since start
 
 
 class TickResult(NamedTuple):
@@ -130,6 +153,7 @@ class TickResult(NamedTuple):
     torque_right_nm: float
     snapshot: Snapshot
     events: tuple[Event, ...]
+    brake: bool = False  # the drive must hold the wheels still (in fault; the torques are 0 then)
 
 
 def _channel_params(cfg: ControllerConfig, angular: bool) -> ChannelParams:
@@ -145,7 +169,7 @@ def _channel_params(cfg: ControllerConfig, angular: bool) -> ChannelParams:
 
 
 class Controller:
-    """One robot's controller; call :meth:`tick` at the control rate."""
+    """One robot's controller; call :meth:`tick` at the control rate with monotonic ``now_s``."""
 
     def __init__(self, config: ControllerConfig, initial_pose: Pose | None = None, now_s: float = 0.0) -> None:
         self.config = config
@@ -153,6 +177,7 @@ class Controller:
         self.estimator = PoseEstimator(config.estimator, config.robot, initial=initial_pose, now_s=now_s)
         self.planner = Planner(config.limits)
         self.terminal = TerminalRegulator(config.kinematic)
+        self.limiter = OutputLimiter(config.limits, config.field, config.safety)
         self.channel_v = AdaptiveChannel(_channel_params(config, angular=False), adapt=config.adaptive.enabled)
         self.channel_w = AdaptiveChannel(_channel_params(config, angular=True), adapt=config.adaptive.enabled)
         self._counts: deque[tuple[float, int, int]] = deque(maxlen=_SPEED_WINDOW + 1)
@@ -168,6 +193,13 @@ class Controller:
         self._velocity_expires_s: float | None = None
         self._timed_out = False
         self._active_seq: int | None = None  # seq of the command being carried out, on its later events
+        self._active_name: str | None = None
+        self._cmd_v_max: float | None = None  # the running setPosition's own v_max
+        self._halt_reason = _HALTED_REASON    # what the next ``halted`` event says
+        self._anchor_pending = False          # a brake waits for a fresh wheel-speed measurement
+        self._stale_since_s: float | None = None  # after a stall: re-anchor the hold on fresh vision
+        self._fault_reason: str | None = None
+        self._replans = 0
         self._derive()
         if initial_pose is not None:
             self.planner.hold(now_s, initial_pose)
@@ -184,6 +216,9 @@ class Controller:
         self.config = config
         self.planner.limits = config.limits
         self.terminal.gains = config.kinematic
+        self.limiter.configure(config.limits, config.field, config.safety)
+        target = self._target
+        self.limiter.target(*((target.x, target.y) if target is not None else (None, None)))
         for channel, angular in ((self.channel_v, False), (self.channel_w, True)):
             channel.params = _channel_params(config, angular)
             channel.adapt = config.adaptive.enabled
@@ -191,13 +226,70 @@ class Controller:
 
     def _derive(self) -> None:
         """Per-tick constants of the current config, computed once."""
-        lim = self.config.limits
-        self._mpc = self.config.robot.metres_per_count
+        cfg = self.config
+        lim, safety = cfg.limits, cfg.safety
+        self._mpc = cfg.robot.metres_per_count
         self._encoder_fault_mps = _ENCODER_FAULT_FACTOR * lim.v_max_mps
-        self._v_cap = _FEEDBACK_HEADROOM * lim.v_max_mps
-        self._w_cap = _FEEDBACK_HEADROOM * lim.w_max_radps
-        self._a_cap = 2 * max(lim.a_max_mps2, lim.d_max_mps2)
-        self._alpha_cap = 2 * lim.alpha_max_radps2
+        self._period_s = 1.0 / cfg.control_rate_hz
+        self._dt_min, self._dt_max = safety.dt_min_s, safety.dt_max_periods * self._period_s
+        self._stall_s = safety.stall_s
+        self._lag2_m2, self._lag_rad = safety.replan_lag_m ** 2, safety.replan_lag_rad
+        self.limiter.v_limit = lim.v_max_mps if self._cmd_v_max is None else min(lim.v_max_mps, self._cmd_v_max)
+        self._a_max, self._d_max, self._alpha_max = lim.a_max_mps2, lim.d_max_mps2, lim.alpha_max_radps2
+
+    # -- between ticks ----------------------------------------------------------
+
+    def fault(self, now_s: float, reason: str) -> Event | None:
+        """Enter ``fault`` for a cause found outside the tick (a tick raised, the drive went quiet).
+
+        The running command is dropped; from the next tick the torques are 0
+        and ``TickResult.brake`` is True; commands other than halt are
+        refused.  Returns the ``fault`` event to publish, or None when already
+        in fault: the first cause is kept (``Snapshot.fault_reason``), so a
+        caller may report a persisting cause every tick without flooding.
+        """
+        if self.mode is _FAULT:
+            return None
+        self._enter_fault(str(reason))
+        return Event(now_s, "fault", None, self._fault_reason or "")
+
+    def recover(self, now_s: float, reason: str) -> Event | None:
+        """The cause of a fault went away (the drive answers again): leave ``fault`` for ``halted``.
+
+        The robot holds its current estimate without moving; the encoder
+        window is re-baselined so the first reading after the outage is not
+        taken for a jump.  Returns the ``halted`` event (with ``reason``), or
+        None, changing nothing, when not in fault.
+        """
+        if self.mode is not _FAULT:
+            return None
+        self.mode = _HALTED
+        self._fault_reason = None
+        self._counts.clear()
+        self._rest_output()
+        if self.estimator.initialized:
+            self.planner.hold(now_s, self.estimator.pose)
+            self._held = True
+        return Event(now_s, "halted", None, str(reason))
+
+    def _enter_fault(self, reason: str) -> None:
+        self.mode = _FAULT
+        self._fault_reason = reason
+        self._anchor_pending = False
+        self._stale_since_s = None
+        self._drop_motion()
+
+    def _drop_motion(self) -> None:
+        self._target = None
+        self._path_end_s = None
+        self._cmd_v_max = None
+        self.limiter.v_limit = self.config.limits.v_max_mps
+        self.limiter.target(None, None)
+        self._timed_out = False
+
+    def _rest_output(self) -> None:
+        self.limiter.reset(0.0, 0.0)
+        self._correction, self._correction_rate = (0.0, 0.0), (0.0, 0.0)
 
     # -- commands -----------------------------------------------------------
 
@@ -226,13 +318,35 @@ class Controller:
             return f"speed {command.v:.3f} m/s exceeds the robot's limit {lim.v_max_mps:.3f} m/s"
         return None
 
-    def _apply(self, now_s: float, command: Command, pose: Pose) -> Event:
-        reason = self._refuse(command)
-        name = COMMAND_NAMES[type(command)]
-        if reason is not None:
-            return Event(now_s, "rejected", command.seq, reason)
-        self.mode = TRANSITIONS[(self._mode_for_commands(), name)]
-        self._active_seq = command.seq
+    def _answer(self, now_s: float, commands: Iterable[Command], events: list[Event]) -> Command | None:
+        """Accept or reject each command in order (mode transitions and events as if applied
+        one by one); return the last one accepted, the only one that needs planning: an
+        earlier one would be replaced before the reference is ever sampled."""
+        last = None
+        for command in commands:
+            reason = self._refuse(command)
+            if reason is not None:
+                events.append(Event(now_s, "rejected", command.seq, reason))
+                continue
+            name = COMMAND_NAMES[type(command)]
+            self.mode = TRANSITIONS[(self._mode_for_commands(), name)]
+            self._active_seq, self._active_name = command.seq, name
+            self._fault_reason = None  # fault only takes halt, which leaves it
+            if isinstance(command, SetPosition):
+                text = f"setPosition to ({command.x:.3f}, {command.y:.3f})"
+            elif isinstance(command, SetVelocity):
+                self._timed_out = False
+                text = f"setVelocity {command.v:.3f} m/s at {command.angle:.3f} rad"
+            else:
+                self._timed_out = False
+                text = "halt"
+            events.append(Event(now_s, "accepted", command.seq, text))
+            last = command
+        return last
+
+    def _start(self, now_s: float, command: Command, pose: Pose, v: float, w: float, was_braking: bool) -> None:
+        """Plan the accepted ``command`` (from ``pose``, the robot moving at ``(v, w)``)."""
+        lim = self.config.limits
         if isinstance(command, SetPosition):
             self.planner.set_position(now_s, pose, command.x, command.y, command.h, command.v_max_mps)
             target = self.planner.target
@@ -241,55 +355,102 @@ class Controller:
             self._arrived = False
             self._settled_since_s = None
             self._path_end_s = None
+            self._anchor_pending = False
+            self._stale_since_s = None
             self.terminal.reset()
-            return Event(now_s, "accepted", command.seq, f"setPosition to ({command.x:.3f}, {command.y:.3f})")
-        self._target = None
-        self._path_end_s = None
+            self._cmd_v_max = command.v_max_mps
+            self.limiter.v_limit = lim.v_max_mps if command.v_max_mps is None else min(lim.v_max_mps,
+                                                                                        command.v_max_mps)
+            self.limiter.target(command.x, command.y)
+            return
+        self._drop_motion()
         if isinstance(command, SetVelocity):
+            self._anchor_pending = False
+            self._stale_since_s = None
             self.planner.set_velocity(now_s, pose, command.v, command.angle)
             self._velocity_expires_s = None if command.ttl_s is None else now_s + command.ttl_s
-            self._timed_out = False
-            return Event(now_s, "accepted", command.seq, f"setVelocity {command.v:.3f} m/s at {command.angle:.3f} rad")
-        self._timed_out = False
-        if self.mode is Mode.HALTING:
-            self.planner.halt(now_s)
-        return Event(now_s, "accepted", command.seq, "halt")
+        elif self.mode is _HALTING and not was_braking:
+            self._brake(now_s, pose, v, w, _HALTED_REASON)
+
+    def _brake(self, now_s: float, pose: Pose, v: float, w: float, reason: str) -> None:
+        """Brake from the robot's pose and measured velocities; the next ``halted`` says ``reason``.
+
+        The output restarts from those velocities too: what it asked of a robot
+        that could not follow (held wheels) is not carried into the brake.
+        """
+        if self._held:
+            self.planner.halt(now_s, pose, v, w)
+        self._halt_reason = reason
+        self.limiter.reset(v, w)
+
+    def _stall(self, now_s: float, gap_s: float, pose: Pose) -> None:
+        """The loop was frozen for ``gap_s``: drop the running command, brake where the robot is."""
+        what = (f"stalled for {gap_s:.3f} s" if gap_s > 0 else f"clock stepped back {-gap_s:.3f} s")
+        if self.mode is _HALTING:
+            dropped = "braking again from where the robot is"
+        else:
+            seq = "" if self._active_seq is None else f" (seq {self._active_seq})"
+            dropped = f"the running {self._active_name}{seq} was dropped"
+        self.mode = _HALTING
+        self._drop_motion()
+        # The wheel speeds over the gap are meaningless: hold here until a fresh
+        # measurement, then brake from it (``_anchor_pending``).
+        self._brake(now_s, pose, 0.0, 0.0, f"the control loop {what}: {dropped}; {_HALTED_REASON}")
+        self._anchor_pending = True
+        self._correction, self._correction_rate = (0.0, 0.0), (0.0, 0.0)
 
     # -- the tick -------------------------------------------------------------
 
     def tick(self, now_s: float, encoder_counts: tuple[int, int],
              vision: Iterable[VisionPose] = (), commands: Iterable[Command] = (),
              encoder_time_s: float | None = None) -> TickResult:
-        """One control step.  ``encoder_time_s``: when the counts were sampled, if the
-        drive knows (a networked drive delivers them at its own rate); default ``now_s``."""
+        """One control step at ``now_s`` (monotonic seconds).  ``encoder_time_s``: when the
+        counts were sampled, if the drive knows (a networked drive delivers them at its own
+        rate); default ``now_s``."""
         cfg = self.config
         robot = cfg.robot
-        dt = (now_s - self._last_t) if self._last_t is not None else 1.0 / cfg.control_rate_hz
-        dt = max(dt, 1e-6)
+        last_tick = self._last_t
+        gap = (now_s - last_tick) if last_tick is not None else self._period_s
+        stalled = last_tick is not None and (gap > self._stall_s or gap < -self._stall_s)
+        dt = self._dt_min if gap < self._dt_min else (self._dt_max if gap > self._dt_max else gap)
+        step = 0.0 if gap < 0.0 else (self._dt_max if gap > self._dt_max else gap)  # for the rate limits
         self._last_t = now_s
         events: list[Event] = []
 
         # Odometry and the wheel-speed estimate from the encoder window.
         left, right = encoder_counts
         t_enc = now_s if encoder_time_s is None else encoder_time_s
+        counts = self._counts
         sample_dt = 0.0
-        if self._counts:
-            last_t, last_l, last_r = self._counts[-1]
+        if counts:
+            last_t, last_l, last_r = counts[-1]
             d_left = (left - last_l) * self._mpc
             d_right = (right - last_r) * self._mpc
             sample_dt = t_enc - last_t
         else:
             d_left = d_right = 0.0
-        if not self._counts or sample_dt > 0.0:  # a repeated sample adds nothing to the window
-            self._counts.append((t_enc, left, right))
         jump = abs(d_left) if abs(d_left) > abs(d_right) else abs(d_right)
-        allowed = self._encoder_fault_mps * max(sample_dt, dt, _ENCODER_FAULT_MIN_WINDOW_S)
-        if jump > allowed and self.mode is not _FAULT:
-            self.mode = _FAULT
-            events.append(Event(now_s, "fault", None, f"encoder jump of {jump:.3f} m in one tick"))
-            d_left = d_right = 0.0
+        allowed = self._encoder_fault_mps * max(sample_dt, gap, _ENCODER_FAULT_MIN_WINDOW_S)
+        if jump > allowed or stalled:
+            # A jump is dropped; after a stall the increment is real travel, but a speed
+            # measured across the gap is not: either way the window starts afresh.
+            counts.clear()
+            if jump > allowed:
+                d_left = d_right = 0.0
+                if self.mode is not _FAULT:
+                    self._enter_fault(f"encoder jump of {jump:.3f} m in one tick")
+                    events.append(Event(now_s, "fault", None, self._fault_reason or ""))
+        if not counts or sample_dt > 0.0:  # a repeated sample adds nothing to the window
+            counts.append((t_enc, left, right))
         self.estimator.predict(now_s, d_left, d_right)
         v_meas, w_meas = self._wheel_speeds()
+        if stalled and self.estimator.initialized:
+            # Where the travel over the gap happened is unknown: no vision frame captured in
+            # it can be placed, and the pose is only as good as dead reckoning.  Start the
+            # filter afresh here (initial_sigma_*): the next frame is taken as it comes.
+            self.estimator.reset(self.estimator.pose, now_s if gap > 0.0 else last_tick)  # (predict clamps back)
+            if self.mode is not _IDLE and self.mode is not _FAULT:
+                self._stale_since_s = now_s
 
         for meas in vision:
             self.estimator.add_vision(now_s, meas)
@@ -299,27 +460,53 @@ class Controller:
             self.planner.hold(now_s, pose)
             self._held = True
 
-        for command in commands:
-            events.append(self._apply(now_s, command, pose))
+        if stalled and self.mode in _RUNNING:
+            self._stall(now_s, gap, pose)
+        if commands:
+            was_braking = self.mode is _HALTING and not self._timed_out
+            command = self._answer(now_s, commands, events)
+            if command is not None:
+                self._start(now_s, command, pose, v_meas, w_meas, was_braking)
 
-        if (self.mode is _VELOCITY and self._velocity_expires_s is not None
-                and now_s >= self._velocity_expires_s):
-            self.mode = _HALTING
+        mode = self.mode
+        if mode is _VELOCITY and self._velocity_expires_s is not None and now_s >= self._velocity_expires_s:
+            self.mode = mode = _HALTING
             self._timed_out = True
-            self.planner.halt(now_s)
+            self._brake(now_s, pose, v_meas, w_meas, _HALTED_REASON)
             events.append(Event(now_s, "timeout", self._active_seq, "setVelocity not renewed within its ttl: braking"))
-        if self.mode is _VELOCITY:
+        if self._anchor_pending and len(counts) > 1:
+            self._anchor_pending = False
+            self._brake(now_s, pose, v_meas, w_meas, self._halt_reason)
+        if self._stale_since_s is not None and not self._anchor_pending:
+            seen = self.estimator.stats.last_vision_capture_s
+            if seen is not None and seen >= self._stale_since_s:  # the first fresh frame is in
+                self._stale_since_s = None
+                if mode is _HALTING or mode is _HALTED:
+                    self._brake(now_s, pose, v_meas, w_meas, self._halt_reason)
+        if mode is _VELOCITY:
             self.planner.limit_lead(pose, _VELOCITY_LEAD_MAX_M)
         ref = self.planner.sample(now_s) if self._held else None
-        if self.mode is _HALTING and self.planner.finished(now_s):
+        if ref is not None and mode in _FOLLOWED and not self._anchor_pending \
+                and self._lagging(now_s, mode, pose, ref):
+            self._replans += 1
+            if mode is _POSITION:
+                self.planner.replan(now_s, pose, v_meas, w_meas)
+                self.limiter.reset(v_meas, w_meas)
+                self._path_end_s = None
+                self.terminal.reset()
+            else:
+                self._brake(now_s, pose, v_meas, w_meas, self._halt_reason)
+            ref = self.planner.sample(now_s)
+        if mode is _HALTING and not self._anchor_pending and self.planner.finished(now_s):
             self.mode = _HALTED
-            events.append(Event(now_s, "halted", self._active_seq, "robot stopped and holds its pose"))
+            events.append(Event(now_s, "halted", self._active_seq, self._halt_reason))
+            self._halt_reason = _HALTED_REASON
 
         if ref is None or self.mode in _INACTIVE:
             return self._idle_result(now_s, pose, ref, v_meas, w_meas, events)
 
         error = pose_error(pose, ref.pose())
-        v_d, w_d = kanayama(error, ref.v, ref.w, cfg.kinematic)
+        v_d, w_d = kanayama(error, ref.v, ref.w, cfg.kinematic, self._alpha_max)
         terminal = False
         if self.mode is _POSITION and self._target is not None and self.planner.finished(now_s):
             if self._path_end_s is None:
@@ -337,9 +524,9 @@ class Controller:
                 self._arrived = True
                 events.append(Event(now_s, "arrived", self._active_seq, "within tolerance of the target and settled"))
 
-        v_cap, w_cap = self._v_cap, self._w_cap
-        v_d = min(max(v_d, -v_cap), v_cap)
-        w_d = min(max(w_d, -w_cap), w_cap)
+        # Limits on the output, whatever the reference does: the active speed limit (or the
+        # reference's own speed while it brakes from above it), the field boundary, the rates.
+        v_d, w_d = self.limiter.limit(v_d, w_d, ref.v, ref.w, pose, step)
         vd_rate, wd_rate = self._rates(v_d, w_d, ref, dt)
 
         force = self.channel_v.output(v_meas, v_d, vd_rate)
@@ -350,9 +537,17 @@ class Controller:
 
         snap = self._snapshot(now_s, pose, ref, error, v_meas, w_meas, v_d, w_d,
                               alloc.torque_left_nm, alloc.torque_right_nm, alloc.scale, terminal)
-        return TickResult(alloc.torque_left_nm, alloc.torque_right_nm, snap, tuple(events))
+        return TickResult(alloc.torque_left_nm, alloc.torque_right_nm, snap, tuple(events), False)
 
     # -- helpers --------------------------------------------------------------
+
+    def _lagging(self, now_s: float, mode: Mode, pose: Pose, ref: Reference) -> bool:
+        """Whether the reference has run too far from the estimate to be followed."""
+        dx, dy = ref.x - pose.x, ref.y - pose.y
+        if dx * dx + dy * dy > self._lag2_m2:
+            return True
+        return (mode is _POSITION and abs(wrap_angle(ref.h - pose.h)) > self._lag_rad
+                and not self.planner.finished(now_s))
 
     def _wheel_speeds(self) -> tuple[float, float]:
         if len(self._counts) < 2:
@@ -370,7 +565,7 @@ class Controller:
     def _rates(self, v_d: float, w_d: float, ref: Reference, dt: float) -> tuple[float, float]:
         """Rates of the desired velocities: the reference's own acceleration, fed forward
         exactly, plus a low-passed derivative of the feedback correction on top of it,
-        bounded by what the robot can do."""
+        bounded by the output's rate limits (speed gained at a_max, lost at d_max)."""
         cv, cw = v_d - ref.v, w_d - ref.w
         k = dt / (_RATE_FILTER_S + dt)
         pv, pw = self._correction
@@ -378,9 +573,20 @@ class Controller:
         rv += k * ((cv - pv) / dt - rv)
         rw += k * ((cw - pw) / dt - rw)
         self._correction, self._correction_rate = (cv, cw), (rv, rw)
-        a_cap, w_cap = self._a_cap, self._alpha_cap
-        total_v = min(max(ref.a + rv, -a_cap), a_cap)
-        total_w = min(max(ref.alpha + rw, -w_cap), w_cap)
+        limiter = self.limiter
+        if limiter.v_rate is not None:  # held at a speed cap this tick: no rate to feed forward
+            total_v = limiter.v_rate
+        else:
+            a, d = self._a_max, self._d_max
+            hi, lo = (a, -d) if v_d > 0.0 else ((d, -a) if v_d < 0.0 else (a, -a))
+            total_v = ref.a + rv
+            total_v = hi if total_v > hi else (lo if total_v < lo else total_v)
+        if limiter.w_rate is not None:
+            total_w = limiter.w_rate
+        else:
+            alpha = self._alpha_max
+            total_w = ref.alpha + rw
+            total_w = alpha if total_w > alpha else (-alpha if total_w < -alpha else total_w)
         return total_v, total_w
 
     def _is_arrived(self, pose: Pose, v_meas: float, w_meas: float) -> bool:
@@ -397,24 +603,20 @@ class Controller:
 
     def _idle_result(self, now_s: float, pose: Pose, ref: Reference | None, v: float, w: float,
                      events: list[Event]) -> TickResult:
-        self._correction, self._correction_rate = (0.0, 0.0), (0.0, 0.0)
+        self._rest_output()  # the output is 0 here; control resumes from that
         if ref is None:
             ref = Reference(pose.x, pose.y, pose.h, 0.0, 0.0, 0.0, 0.0)
         snap = self._snapshot(now_s, pose, ref, Pose(0.0, 0.0, 0.0), v, w, 0.0, 0.0, 0.0, 0.0, 1.0, False)
-        return TickResult(0.0, 0.0, snap, tuple(events))
+        return TickResult(0.0, 0.0, snap, tuple(events), self.mode is _FAULT)
 
     def _snapshot(self, now_s: float, pose: Pose, ref: Reference, error: Pose, v: float, w: float,
                   v_d: float, w_d: float, tau_l: float, tau_r: float, scale: float, terminal: bool) -> Snapshot:
-        stats = self.estimator.stats
+        estimator, mode = self.estimator, self.mode
+        stats = estimator.stats
         age = None if stats.last_vision_capture_s is None else now_s - stats.last_vision_capture_s
-        cov = self.estimator.covariance_entries if self.estimator.initialized else ()
-        return Snapshot(
-            t_s=now_s, mode=self.mode, localized=self.estimator.initialized, pose=pose,
-            covariance=cov, reference=ref, error=error,
-            v_mps=v, w_radps=w, v_desired_mps=v_d, w_desired_radps=w_d,
-            torque_left_nm=tau_l, torque_right_nm=tau_r, saturation=scale,
-            theta_v=self.channel_v.theta, theta_w=self.channel_w.theta,
-            target=self._target, arrived=self._arrived, terminal=terminal,
-            vision_age_s=age, estimator=stats,
-        )
-
+        localized = estimator.initialized
+        cov = estimator.covariance_entries if localized else ()
+        # Positional, in field order: a NamedTuple built from keywords costs twice as much.
+        return Snapshot(now_s, mode, localized, pose, cov, ref, error, v, w, v_d, w_d, tau_l, tau_r, scale,
+                        self.channel_v.theta, self.channel_w.theta, self._target, self._arrived, terminal,
+                        age, stats, self._fault_reason if mode is _FAULT else None, self._replans)

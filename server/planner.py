@@ -5,7 +5,9 @@ either a precomputed plan (a chain of segments with start times) or the
 virtual unicycle of velocity mode, integrated on a fixed 2 ms grid.
 
 Inputs: the commands ``hold``, ``set_position``, ``set_velocity``, ``halt``
-and ``limit_lead`` (robot pose), each with ``now_s``; ``sample(now_s)``.
+(from the reference's own motion, or from a given pose and velocities: the
+robot's), ``replan`` (the running set_position again, from the robot) and
+``limit_lead`` (robot pose), each with ``now_s``; ``sample(now_s)``.
 Time is passed in; nothing here reads a clock.
 
 Output: a ``Reference`` each tick: pose (x_m, y_m, h_rad wrapped to (-π, π]),
@@ -25,7 +27,9 @@ heading to the final heading, whose speed profile obeys v <= w_max/|κ|,
 v <= sqrt(a_lat/|κ|), |κ' v² + κ a| <= alpha_max.  The fastest candidate wins.
 A command that finds the reference moving first brakes it along its current
 motion (v at d_max, w at alpha_max, as ``halt``) and plans from the stop pose;
-the same target sent again keeps the running plan.
+the same target sent again keeps the running plan.  ``halt`` and ``replan``
+given the robot's pose and measured (v, w) brake *that* motion instead, so a
+robot lagging its reference stops, or sets off again, from where it is.
 """
 
 from __future__ import annotations
@@ -342,9 +346,23 @@ class Planner:
         """Let the reference sit still at ``pose``."""
         self._set_plan("hold", [], _pose(pose))
 
-    def halt(self, now_s: float) -> None:
-        """Brake the reference at d_max / alpha_max along its current motion, then hold."""
-        p = self._brake(float(now_s))
+    def halt(self, now_s: float, start: Pose | None = None, v_mps: float = 0.0, w_radps: float = 0.0) -> None:
+        """Brake at d_max / alpha_max, then hold where the brake ends.
+
+        Without ``start`` the reference brakes along its own current motion.
+        With it, the brake starts at ``start`` moving at ``(v_mps, w_radps)``:
+        the robot's estimated pose and measured velocities, so the hold is
+        anchored where the robot can actually stop, not where a reference it
+        lags would.
+        """
+        now_s = float(now_s)
+        if start is None:
+            p = self._brake(now_s)
+        else:
+            _check_finite(v_mps, w_radps)
+            start = _pose(start)
+            p = _Pieces(now_s, start.x, start.y, start.h, float(v_mps), float(w_radps))
+            p.brake(self.limits)
         self._set_plan("halt", [p], Pose(*p.end[:3]))
 
     def _brake(self, now_s: float) -> _Pieces:
@@ -389,9 +407,34 @@ class Planner:
         if self._mode == "position" and self._cmd == cmd:
             return
         brake = [] if _at_rest(self._eval(now_s)) else [self._brake(now_s)]
+        self._plan(now_s, start, brake, cmd)
+
+    def replan(self, now_s: float, start: Pose, v_mps: float = 0.0, w_radps: float = 0.0) -> bool:
+        """Plan the running set_position again from the robot: ``start`` moving at ``(v_mps, w_radps)``.
+
+        A moving robot is braked first (v at d_max, w at alpha_max) and the
+        path starts where that brake ends.  For a reference the robot cannot
+        follow (blocked wheels, a push, an estimate corrected by vision).
+        Returns False, changing nothing, unless a set_position is running.
+        """
+        if self._mode != "position" or self._cmd is None:
+            return False
+        _check_finite(now_s, v_mps, w_radps)
+        now_s, start = float(now_s), _pose(start)
+        brake = []
+        if abs(v_mps) > REST_EPS or abs(w_radps) > REST_EPS:
+            p = _Pieces(now_s, start.x, start.y, start.h, float(v_mps), float(w_radps))
+            p.brake(self.limits)
+            brake.append(p)
+        self._plan(now_s, start, brake, self._cmd)
+        return True
+
+    def _plan(self, now_s: float, start: Pose, brake: list[_Pieces], cmd: tuple) -> None:
+        """The fastest candidate path to ``cmd`` from ``start``, or from where ``brake`` ends."""
+        target_x, target_y, th, v_cap = cmd
         t0, origin = (brake[0].end_s, Pose(*brake[0].end[:3])) if brake else (now_s, start)
         best: tuple[float, list, Pose] | None = None
-        for segs, final in _candidates(t0, origin, target_x, target_y, th, v_cap, lim):
+        for segs, final in _candidates(t0, origin, target_x, target_y, th, v_cap, self.limits):
             end_s = max(s.end_s for s in segs)
             if best is None or end_s < best[0] - 1e-9:
                 best = (end_s, segs, final)

@@ -130,7 +130,8 @@ class Lockstep:
                     while commands and commands[0][0] <= t + 1e-12:
                         due.append(commands.pop(0)[1])
                     result = controller.tick(t, body.encoder_counts, vision, due)
-                    torques = (result.torque_left_nm, result.torque_right_nm)
+                    # A fault asks the motor drivers to hold the wheels (TickResult.brake).
+                    torques = None if result.brake else (result.torque_left_nm, result.torque_right_nm)
                     if result.events:
                         events.extend(result.events)
                     snap = result.snapshot
@@ -141,7 +142,8 @@ class Lockstep:
                     if progress is not None and t >= next_progress:
                         progress(t)
                         next_progress = t + 1.0
-                body.step(dt, torques, effects_at(t, dt, body.pose) if scripted else NO_EFFECTS)
+                applied = body.holding_torques() if torques is None else torques
+                body.step(dt, applied, effects_at(t, dt, body.pose) if scripted else NO_EFFECTS)
                 step += 1
         finally:
             self._step = step

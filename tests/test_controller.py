@@ -21,6 +21,12 @@ def _localized() -> Controller:
     return Controller(CFG, initial_pose=Pose(0.0, 0.0, 0.0))
 
 
+def _rolling(k: int, v_mps: float) -> tuple[int, int]:
+    """Encoder counts at tick ``k`` of a robot rolling straight at ``v_mps`` since tick 0."""
+    counts = round(v_mps * k * DT / CFG.robot.metres_per_count)
+    return counts, counts
+
+
 def test_every_mode_and_command_has_a_transition_or_a_reason():
     for mode in Mode:
         for name in COMMAND_NAMES.values():
@@ -70,13 +76,15 @@ def test_halt_from_rest_is_halted_at_once_and_halting_refuses_motion():
     out = _tick(ctrl, 0, commands=[Halt(seq=1)])
     assert [e.kind for e in out.events] == ["accepted", "halted"]
     assert out.snapshot.mode is Mode.HALTED
+    # A halt brakes from the robot's measured speed (here the encoders say 0.6 m/s):
+    # it is halting for 0.6 / d_max = 0.15 s and refuses motion meanwhile.
     ctrl = _localized()
-    _tick(ctrl, 0, commands=[SetVelocity(1.0, 0.0)])
-    for k in range(1, 200):  # the reference is at 0.6 m/s by now
-        _tick(ctrl, k)
-    out = _tick(ctrl, 200, commands=[Halt(seq=2)])
+    ctrl.tick(0.0, _rolling(0, 0.6), commands=[SetVelocity(1.0, 0.0)])
+    for k in range(1, 200):
+        ctrl.tick(k * DT, _rolling(k, 0.6))
+    out = ctrl.tick(200 * DT, _rolling(200, 0.6), commands=[Halt(seq=2)])
     assert out.snapshot.mode is Mode.HALTING
-    out = _tick(ctrl, 201, commands=[SetPosition(1.0, 1.0, seq=3)])
+    out = ctrl.tick(201 * DT, _rolling(201, 0.6), commands=[SetPosition(1.0, 1.0, seq=3)])
     assert out.events[0].kind == "rejected" and "halting" in out.events[0].reason
 
 
@@ -101,17 +109,30 @@ def test_idle_robot_puts_out_no_torque():
 
 
 def test_a_setvelocity_times_out_then_brakes_and_takes_new_commands():
+    # The encoders say the robot rolls at 0.5 m/s: braking from that takes 0.125 s.
     ctrl = _localized()
-    _tick(ctrl, 0, commands=[SetVelocity(0.5, 0.0, seq=1, ttl_s=0.2)])
+    ctrl.tick(0.0, _rolling(0, 0.5), commands=[SetVelocity(0.5, 0.0, seq=1, ttl_s=0.2)])
     kinds = []
     for k in range(1, 100):  # 0.2 s ttl = 100 ticks at 500 Hz
-        kinds += [e.kind for e in _tick(ctrl, k).events]
+        kinds += [e.kind for e in ctrl.tick(k * DT, _rolling(k, 0.5)).events]
     assert kinds == []
-    out = _tick(ctrl, 100)
+    out = ctrl.tick(100 * DT, _rolling(100, 0.5))
     assert [e.kind for e in out.events] == ["timeout"] and out.snapshot.mode is Mode.HALTING
     # Braking after a timeout is not a referee halt: a renewed command is taken.
-    out = _tick(ctrl, 101, commands=[SetVelocity(0.5, 0.0, seq=2, ttl_s=0.2)])
+    out = ctrl.tick(101 * DT, _rolling(101, 0.5), commands=[SetVelocity(0.5, 0.0, seq=2, ttl_s=0.2)])
     assert out.events[0].kind == "accepted" and out.snapshot.mode is Mode.VELOCITY
+
+
+def test_a_setvelocity_timeout_at_rest_is_halted_at_once():
+    # A robot that does not move (here: encoders still) stops in no time: the brake
+    # starts from its measured speed, 0, so "halted" follows "timeout" in the same tick.
+    ctrl = _localized()
+    _tick(ctrl, 0, commands=[SetVelocity(0.5, 0.0, seq=1, ttl_s=0.2)])
+    for k in range(1, 100):
+        _tick(ctrl, k)
+    out = _tick(ctrl, 100)
+    assert [(e.kind, e.seq) for e in out.events] == [("timeout", 1), ("halted", 1)]
+    assert out.snapshot.mode is Mode.HALTED
 
 
 def test_renewing_a_setvelocity_keeps_it_alive():
