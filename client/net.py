@@ -92,9 +92,14 @@ def command_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
 
 
 def event_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    """Events: every one matters to its sender (accept, reject, arrival): reliable and blocking."""
+    """Events: every one matters to its sender (accept, reject, arrival): reliable and blocking.
+
+    Not express: a robot under a flood answers thousands of commands a second,
+    and a batched put costs ~8 µs against ~40 µs for an express one (measured
+    on loopback); an idle link still sends each at once.
+    """
     return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                     priority=zenoh.Priority.INTERACTIVE_LOW, express=True,
+                                     priority=zenoh.Priority.INTERACTIVE_LOW, express=False,
                                      reliability=zenoh.Reliability.RELIABLE)
 
 

@@ -3,7 +3,9 @@
 Get a :class:`Robot` from :meth:`racbot.client.api.Field.robot`; the module
 docstring of :mod:`racbot.client.api` says which thread runs what.
 ``set_velocity(renew=True)`` keeps a :class:`_Renewal` thread re-sending the
-command every ttl/3.
+command every ttl/3, until the robot times out or has answered none of them
+for two ttls (the link is cut: the robot has braked, and a renewal arriving
+when the link returns must not restart it).
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ CONFIG_TIMEOUT_S = 2.0
 RENEWALS_PER_TTL = 3
 # Longest a command call waits for a renewal thread to finish its current send.
 _JOIN_TIMEOUT_S = 3.0
+# A renewal stops when the robot has accepted none of its sends for this many ttls.
+_SILENT_TTLS = 2.0
 # Renewal seqs remembered to tell the robot's answers to them from other senders' commands.
 _RENEWAL_SEQS_KEPT = 64
 
@@ -42,6 +46,7 @@ class _Renewal:
         self.period_s = ttl_s / RENEWALS_PER_TTL
         self.t0 = time.monotonic()
         self.reason: str | None = None
+        self._answered_s = self.t0  # when the robot last accepted one of ours (the first send's answer)
         self._seqs: deque[int] = deque([seq], maxlen=_RENEWAL_SEQS_KEPT)
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -55,7 +60,11 @@ class _Renewal:
         """Stop when the robot turns to something else (called on the event thread)."""
         with self._lock:
             ours = event.seq in self._seqs
-        if event.kind == "rejected" and ours:
+        if event.kind == "accepted" and ours:
+            self._answered_s = time.monotonic()
+        elif event.kind == "timeout" and ours:
+            self.stop(f"the robot timed out: {event.reason}")
+        elif event.kind == "rejected" and ours:
             self.stop(f"renewal rejected: {event.reason}")
         elif event.kind == "accepted" and not ours:
             self.stop(f"superseded by {event.command or 'a command'} seq={event.seq}")
@@ -86,6 +95,12 @@ class _Renewal:
         k = 1
         try:
             while not self._stop.wait(max(0.0, self.t0 + k * self.period_s - time.monotonic())):
+                silent_s = time.monotonic() - self._answered_s
+                if silent_s > _SILENT_TTLS * self.ttl_s:
+                    # Cut off: the robot has braked on its ttl.  Renewing blindly would
+                    # restart it the moment the link returns, on a command nobody re-issued.
+                    self.stop(f"no answer from the robot for {silent_s:.1f} s: it braked when its ttl ran out")
+                    return
                 seq = robot.field.next_seq()
                 with self._lock:
                     self._seqs.append(seq)
@@ -305,8 +320,9 @@ class Robot:
         The robot holds it for ``ttl`` s (at most ``wire.MAX_TTL_S``).  With
         ``renew`` (and once accepted) a daemon thread re-sends it every ttl/3
         until :meth:`cancel_velocity`, another command, a halt or a command
-        from another sender, or :meth:`Field.close`; without, the robot brakes
-        after ``ttl``.  Returns the first send's answer.
+        from another sender, the robot's ``timeout`` (or two ttls without an
+        answer: cut off, the robot has braked), or :meth:`Field.close`;
+        without, the robot brakes after ``ttl``.  Returns the first send's answer.
         """
         check_finite(v=v, angle=angle)
         check_timeout("ttl", ttl)

@@ -1,16 +1,28 @@
 """The robot process: one robot's controller on the network, in real time.
 
 This is the edge of the sans-I/O core: it owns the Zenoh session, the codec
-and the clock (``time.time()``: UNIX seconds, the protocol's time base).
+and the clocks.  The controller runs on ``time.monotonic()``; UNIX stamps
+are converted at this edge (vision capture times through the camera's own
+clock, see :mod:`racbot.server.timebase`; the stamps this robot publishes
+from its wall clock), so a wall-clock step changes no ttl and no reference.
+
 Zenoh callbacks never block and never raise: they append raw payloads to
-bounded queues and wake the loop; the loop decodes them, ticks the
-:class:`~racbot.server.controller.Controller` and publishes.
+bounded queues and wake the loop.  Halts have a queue of their own, drained
+first and always woken for, so no flood of other commands can delay or drop
+one; every command is answered (a full queue answers ``rejected`` at once)
+and counted.  The loop decodes, ticks the
+:class:`~racbot.server.controller.Controller` and hands what it publishes
+(events, states, config replies) to an :class:`Outbox` thread, so a tick
+never waits on the network.
 
 Subscriptions: this robot's ``cmd/*``, its team's and everyone's ``halt``,
 and ``vision/*``.  Publications: ``state`` (50 Hz by default), ``event`` (one a
 command, arrival, halt, timeout, fault), the ``alive`` liveliness token and
-the ``config`` queryable.  A command that cannot be decoded or honoured is
-answered with a ``rejected`` event and changes nothing.
+the ``config`` queryable (applied by the loop, answered once applied).
+A tick that raises brakes the wheels and faults the robot; the loop goes on
+serving halts and state.  A drive that goes quiet for ``drive_timeout_s``
+faults the robot (wheels braked); when it answers again the robot holds
+where it is, ``halted``, until a new command.
 """
 
 from __future__ import annotations
@@ -18,59 +30,160 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import gc
+import queue
 import signal
 import sys
 import threading
 import time
+import traceback
 from collections import deque
-from typing import Callable
+from typing import Any, Callable
 
 import zenoh
 
 from racbot.client import wire
 from racbot.client.net import NetConfig, add_net_args, event_publisher, net_from_args, open_session, stream_publisher
-from racbot.server.commands import Command, VisionPose
+from racbot.server.commands import Command, Halt, VisionPose
 from racbot.server.config import ConfigError, ControllerConfig, default_config, flatten, load_config, with_changes
-from racbot.server.controller import COMMAND_NAMES, Controller, Event, Snapshot, TickResult
+from racbot.server.controller import COMMAND_NAMES, Controller, Event, Mode, Snapshot, TickResult
 from racbot.server.drive import Drive, FieldDrive
 from racbot.server.loop import RealTimeLoop
+from racbot.server.timebase import RemoteClock
 
-_INBOX = 256          # commands waiting for the next tick
+_INBOX = 256          # setPosition/setVelocity (and unknown commands) waiting for the next tick
+_HALT_INBOX = 64      # halts waiting for the next tick: their own queue, drained first
 _VISION_INBOX = 32    # vision frames waiting for the next tick
+_CONFIG_INBOX = 8     # config queries waiting for the loop
+_OUTBOX = 8192        # publications waiting beyond which states and motion answers are dropped (counted)
 _SHUTDOWN_BRAKE_S = 2.5
+# A drive that has not answered for this long faults the robot (protocol.md, SAFETY.md).
+DRIVE_TIMEOUT_S = 1.0
+# Vision: the camera clock is mapped onto ours over this window; frames whose own
+# age (t_sent - t_capture) is negative or beyond the limit are counted as bad.
+_VISION_CLOCK_WINDOW_S = 2.0
+_VISION_AGE_MAX_S = 1.0
+_MAX_CAMERAS = 16
+# How long the loop waits for an answer to "is this robot already running?".
+DUPLICATE_CHECK_S = 1.0
+_ERRORS_LOGGED = 3    # tracebacks printed in full; later ones are counted
+
+
+class RobotAlreadyRunning(RuntimeError):
+    """Another process already answers as this robot."""
+
+
+class Outbox:
+    """One thread that publishes what the loop hands it, in order, so the loop never blocks.
+
+    ``send(fn, *args)`` queues a call (a ``put`` or a query ``reply``).  Only
+    what a later message supersedes may be dropped (``droppable``: states, and
+    answers to setPosition/setVelocity while ``backlog`` calls already wait,
+    counted in ``dropped``); halts' answers, ``halted``, ``fault``,
+    ``timeout``, ``arrived`` and config replies are always queued.
+    """
+
+    def __init__(self, name: str, backlog: int = _OUTBOX) -> None:
+        self._queue: queue.SimpleQueue[tuple[Callable[..., Any], tuple[Any, ...]] | None] = queue.SimpleQueue()
+        self._backlog = backlog
+        self.dropped = 0
+        self.failed = 0
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def send(self, fn: Callable[..., Any], *args: Any, droppable: bool = False) -> None:
+        if droppable and self._queue.qsize() >= self._backlog:
+            self.dropped += 1
+            return
+        self._queue.put((fn, args))
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            fn, args = item
+            try:
+                fn(*args)
+            except Exception as exc:  # a closed session at shutdown, a reply to a gone query
+                self.failed += 1
+                if self.failed <= _ERRORS_LOGGED:
+                    print(f"outbox: {fn.__qualname__} failed: {exc!r}", file=sys.stderr)
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        """Publish what is queued (up to ``timeout_s``), then end the thread."""
+        self._queue.put(None)
+        self._thread.join(timeout_s)
+
+
+def _reply(query: zenoh.Query, payload: bytes) -> None:
+    try:
+        query.reply(query.key_expr, payload)
+    finally:
+        query.drop()
 
 
 class RobotNode:
-    """One robot: controller, drive, Zenoh endpoints, real-time loop."""
+    """One robot: controller, drive, Zenoh endpoints, real-time loop.
+
+    ``clock`` is the control clock (monotonic seconds), ``wall_clock`` the
+    UNIX clock that stamps what this robot publishes; both injectable so a
+    test can step the wall clock.
+    """
 
     def __init__(self, net: NetConfig, team: str, robot_id: int, config: ControllerConfig,
                  drive_factory: Callable[[zenoh.Session, wire.Keys], Drive] | None = None,
-                 state_rate_hz: float = 50.0, session: zenoh.Session | None = None) -> None:
+                 state_rate_hz: float = 50.0, session: zenoh.Session | None = None,
+                 clock: Callable[[], float] = time.monotonic, wall_clock: Callable[[], float] = time.time,
+                 drive_timeout_s: float = DRIVE_TIMEOUT_S) -> None:
         wire.check_robot(team, robot_id)
+        if not drive_timeout_s > 0:
+            raise ValueError(f"drive_timeout_s must be > 0, got {drive_timeout_s!r}")
         self.team, self.id = team, robot_id
         self.keys = wire.Keys(net.prefix)
         self.config = config
-        self.controller = Controller(config)
+        self._clock, self._wall_clock = clock, wall_clock
+        self.controller = Controller(config, now_s=clock())
         self._own_session = session is None
         self.session = session if session is not None else open_session(net)
+        try:
+            _check_unique(self.session, self.keys.alive(team, robot_id), f"{team}/{robot_id}")
+        except BaseException:
+            if self._own_session:
+                self.session.close()
+            raise
         factory = drive_factory or (lambda s, k: FieldDrive(s, k, team, robot_id))
         self.drive: Drive = factory(self.session, self.keys)
-        self.loop = RealTimeLoop(config.control_rate_hz, self._tick)
+        self.drive_timeout_s = drive_timeout_s
+        self.loop = RealTimeLoop(config.control_rate_hz, self._tick, clock=clock)
         self._state_every = max(1, round(config.control_rate_hz / state_rate_hz))
+        self._min_early_gap_s = self.loop.period_s / 2
         self._scheduled = 0
         self._inbox: deque[tuple[str, bytes]] = deque()
-        self._vision: deque[bytes] = deque(maxlen=_VISION_INBOX)
-        self._pending_config: deque[ControllerConfig] = deque(maxlen=4)
-        self._waiting: list[Command] = []  # decoded before the drive's first encoder reading
+        self._halts: deque[tuple[str, bytes]] = deque()
+        self._vision: deque[tuple[float, bytes]] = deque(maxlen=_VISION_INBOX)
+        self._config_queries: deque[zenoh.Query] = deque()
+        self._cameras: dict[int, RemoteClock] = {}
         self._lock = threading.Lock()
-        self.dropped_commands = 0
+        # Counters (protocol.md, the state's ``loop`` map).
+        self.commands_received = 0   # every command payload, on every command key
+        self.commands_answered = 0   # accepted/rejected events sent for them
+        self.dropped_commands = 0    # answered `rejected` at once: their queue was full
         self.rejected = 0
         self.bad_frames = 0
+        self.vision_dropped = 0      # frames pushed out of the full vision queue unread
+        self.config_queries = 0
+        self.tick_errors = 0
         self._vision_latency: deque[float] = deque(maxlen=600)
         self.last_snapshot: Snapshot | None = None
+        self._last_tick_s = -float("inf")
+        self._resumed_s = -float("inf")   # when the loop last came back from a stall
+        self._drive_quiet_since: float | None = None
+        self._in_flight: list[Command] = []
+        self._wall_offset_s = wall_clock() - clock()
         self.stop = threading.Event()
 
         k, s = self.keys, self.session
+        self._outbox = Outbox(f"racbot-outbox-{team}-{robot_id}")
         self._state_pub = stream_publisher(s, k.state(team, robot_id))
         self._event_pub = event_publisher(s, k.event(team, robot_id))
         self._subs = [
@@ -88,123 +201,254 @@ class RobotNode:
         try:
             name = str(sample.key_expr).rsplit("/", 1)[-1]
             payload = sample.payload.to_bytes()
+            halt = name == "halt"
+            box, limit = (self._halts, _HALT_INBOX) if halt else (self._inbox, _INBOX)
             with self._lock:
-                if len(self._inbox) >= _INBOX:
+                self.commands_received += 1
+                full = len(box) >= limit
+                if full:
                     self.dropped_commands += 1
-                    return
-                self._inbox.append((name, payload))
-            self.loop.wake.set()
+                    self.commands_answered += 1
+                else:
+                    box.append((name, payload))
+                    first = len(box) == 1
+            if full:
+                self._emit(wire.Event(self._wall_clock(), "rejected", None,
+                                      f"robot's {'halt' if halt else 'command'} queue is full ({limit} waiting): "
+                                      "command dropped", name if name in wire.COMMANDS else None))
+            elif halt or first:  # later commands of a burst are taken by the tick the first one wakes
+                self.loop.wake.set()
         except Exception as exc:  # a callback must never raise into Zenoh
             print(f"robot {self.team}/{self.id}: command callback failed: {exc!r}", file=sys.stderr)
 
     def _on_vision(self, sample: zenoh.Sample) -> None:
         try:
-            self._vision.append(sample.payload.to_bytes())
+            item = (time.monotonic(), sample.payload.to_bytes())
+            with self._lock:
+                if len(self._vision) == _VISION_INBOX:
+                    self.vision_dropped += 1
+                self._vision.append(item)
             self.loop.wake.set()  # fuse it now rather than up to a period later
         except Exception as exc:
             print(f"robot {self.team}/{self.id}: vision callback failed: {exc!r}", file=sys.stderr)
 
     def _on_config(self, query: zenoh.Query) -> None:
         try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            try:
-                changes = wire.decode_config_set(payload)
-                new = with_changes(self.config, changes) if changes else self.config
-            except (wire.DecodeError, ConfigError) as exc:
-                query.reply(query.key_expr, wire.encode_config_reply(False, flatten(self.config), str(exc)))
-                return
-            if changes:
-                self.config = new
-                self._pending_config.append(new)
-            query.reply(query.key_expr, wire.encode_config_reply(True, flatten(new),
-                                                                 "applied" if changes else ""))
+            with self._lock:
+                self.config_queries += 1
+                full = len(self._config_queries) >= _CONFIG_INBOX
+                if not full:
+                    self._config_queries.append(query)
+            if full:
+                _reply(query, wire.encode_config_reply(False, flatten(self.config),
+                                                       "robot is busy: too many config queries waiting; try again"))
+            else:
+                self.loop.wake.set()
         except Exception as exc:
             print(f"robot {self.team}/{self.id}: config callback failed: {exc!r}", file=sys.stderr)
 
     # -- the loop ------------------------------------------------------------------
 
-    def _drain(self, now_s: float) -> tuple[list[Command], list[wire.Event]]:
-        commands: list[Command] = []
-        rejections: list[wire.Event] = []
+    def _emit(self, event: wire.Event) -> None:
+        superseded = event.kind in ("accepted", "rejected") and event.command in ("setPosition", "setVelocity")
+        self._outbox.send(self._event_pub.put, event.encode(), droppable=superseded)
+
+    def _serve_config(self) -> None:
+        """Apply waiting config changes between ticks and answer each once applied."""
+        while self._config_queries:
+            with self._lock:
+                query = self._config_queries.popleft()
+            try:
+                changes = wire.decode_config_set(query.payload.to_bytes() if query.payload is not None else b"")
+                if changes:
+                    new = with_changes(self.config, changes)
+                    self.controller.reconfigure(new)
+                    self.config = new
+            except (wire.DecodeError, ConfigError, ValueError) as exc:
+                reply = wire.encode_config_reply(False, flatten(self.config), str(exc))
+            else:
+                reply = wire.encode_config_reply(True, flatten(self.config), "applied" if changes else "")
+            self._outbox.send(_reply, query, reply)
+
+    def _drain(self, now_s: float) -> list[Command]:
+        """Decode the waiting commands, halts first; answer the undecodable ones."""
         with self._lock:
-            items = list(self._inbox)
+            items = list(self._halts)
+            items.extend(self._inbox)
+            self._halts.clear()
             self._inbox.clear()
+        commands: list[Command] = []
         for name, payload in items:
             try:
                 commands.append(wire.decode_command(name, payload))
             except wire.DecodeError as exc:
-                self.rejected += 1
-                rejections.append(wire.Event(now_s, "rejected", exc.seq, exc.reason, name))
-        return commands, rejections
+                self._answer(now_s, "rejected", exc.seq, exc.reason, name if name in wire.COMMANDS else None)
+        return commands
+
+    def _answer(self, now_s: float, kind: str, seq: int | None, reason: str, command: str | None) -> None:
+        if kind == "rejected":
+            self.rejected += 1
+        with self._lock:
+            self.commands_answered += 1
+        self._emit(wire.Event(now_s + self._wall_offset_s, kind, seq, reason, command))
 
     def _vision_poses(self) -> tuple[list[VisionPose], list[float]]:
-        """This robot's detections in the waiting frames, and the frames' send times."""
+        """This robot's detections in the waiting frames (capture times on our clock), and the frames' send times."""
         poses, sent = [], []
         while self._vision:
+            received_s, raw = self._vision.popleft()
             try:
-                frame = wire.VisionFrame.decode(self._vision.popleft())
+                frame = wire.VisionFrame.decode(raw)
             except wire.DecodeError:
                 self.bad_frames += 1
                 continue
+            age = frame.t_sent - frame.t_capture
+            camera = self._cameras.get(frame.camera)
+            if not 0.0 <= age <= _VISION_AGE_MAX_S or (camera is None and len(self._cameras) >= _MAX_CAMERAS):
+                self.bad_frames += 1
+                continue
+            if camera is None:
+                camera = self._cameras[frame.camera] = RemoteClock(_VISION_CLOCK_WINDOW_S)
+            camera.observe(frame.t_sent, received_s)
+            t_capture = camera.to_local(frame.t_capture)
             for d in frame.robots:
                 if d.team == self.team and d.id == self.id:
-                    poses.append(VisionPose(frame.t_capture, d.x, d.y, d.h))
+                    poses.append(VisionPose(t_capture, d.x, d.y, d.h))
                     sent.append(frame.t_sent)
         return poses, sent
 
     def _tick(self, early: bool) -> None:
-        now = time.time()
-        while self._pending_config:
-            self.controller.reconfigure(self._pending_config.popleft())
-        commands, rejections = self._drain(now)
-        for ev in rejections:
-            self._event_pub.put(ev.encode())
-        commands = self._waiting + commands
+        now = self._clock()
+        if early and not self._halts and now - self._last_tick_s < self._min_early_gap_s:
+            return  # a burst of commands: the next scheduled tick takes them
+        if now - self._last_tick_s > self.drive_timeout_s / 2:
+            self._resumed_s = now  # back from a stall: give the drive time to be heard again
+        self._last_tick_s = now
+        self._wall_offset_s = self._wall_clock() - now
+        try:
+            self._control(now, early)
+        except Exception as exc:
+            self._tick_failed(now, exc)
+
+    def _control(self, now: float, early: bool) -> None:
+        self._serve_config()
+        commands = self._drain(now)
         reading = self.drive.read(now)
-        if reading is None:  # no encoder yet: nothing to control, commands wait
-            self._waiting = commands
+        if reading is None:  # no encoder yet: the motors are off, nothing to control
+            self._answer_before_drive(now, commands)
             return
-        self._waiting = []
+        self._in_flight = commands
+        self._watch_drive(now)
         vision, sent = self._vision_poses()
         vision += self.drive.vision(now)
         result = self.controller.tick(now, (reading.left, reading.right), vision, commands,
                                       encoder_time_s=reading.t_s)
-        self.drive.write(now, result.torque_left_nm, result.torque_right_nm)
-        if sent:  # vision-to-estimate: frame sent -> estimate updated and torques out (same host clock)
-            done = time.time()
+        self.drive.write(now, result.torque_left_nm, result.torque_right_nm, brake=result.brake)
+        if sent:  # vision-to-estimate: frame sent -> estimate updated and torques out (UNIX clocks)
+            done = self._wall_clock()
             self._vision_latency.extend(done - t for t in sent)
         self.last_snapshot = result.snapshot
         self._publish_events(result, commands)
+        self._in_flight = []
         if not early:
             self._scheduled += 1
             if self._scheduled % self._state_every == 0:
                 self._publish_state(result.snapshot)
 
+    def _answer_before_drive(self, now: float, commands: list[Command]) -> None:
+        for command in commands:
+            name = _name(command)
+            if isinstance(command, Halt):
+                self._answer(now, "accepted", command.seq, "halt: the motors are off (the drive has not answered yet)",
+                             name)
+            else:
+                self._answer(now, "rejected", command.seq,
+                             "the robot's drive has not answered yet (no encoder reading): motors are off", name)
+
+    def _watch_drive(self, now: float) -> None:
+        """A drive silent for ``drive_timeout_s`` faults the robot; its return re-arms it, holding."""
+        last = self.drive.last_data_s
+        if last is None:
+            return
+        silent_s = now - max(last, self._resumed_s)
+        event = None
+        if self._drive_quiet_since is None and silent_s > self.drive_timeout_s:
+            self._drive_quiet_since = last
+            event = self.controller.fault(now, f"drive quiet: no encoder data for {now - last:.2f} s "
+                                               f"(limit {self.drive_timeout_s:.2f} s): wheels braked")
+        elif self._drive_quiet_since is not None and now - last <= self.drive_timeout_s:
+            gap = last - self._drive_quiet_since
+            self._drive_quiet_since = None
+            event = self.controller.recover(now, f"drive answers again after {gap:.2f} s: "
+                                                 "holding here; send a new command")
+        if event is not None:
+            self._emit(_wire_event(event, None, self._wall_offset_s))
+
+    def _tick_failed(self, now: float, exc: Exception) -> None:
+        """A tick raised: brake, fault with the reason, answer its commands; the loop goes on."""
+        self.tick_errors += 1
+        reason = f"internal error in the control tick: {type(exc).__name__}: {exc}"[:300]
+        if self.tick_errors <= _ERRORS_LOGGED:
+            print(f"robot {self.team}/{self.id}: {reason}\n{traceback.format_exc()}", file=sys.stderr, flush=True)
+        try:
+            self.drive.write(now, 0.0, 0.0, brake=True)
+        except Exception:
+            pass
+        try:
+            event = self.controller.fault(now, reason)
+        except Exception:
+            event = None
+        if event is not None:
+            self._emit(_wire_event(event, None, self._wall_offset_s))
+        for command in self._in_flight:
+            self._answer(now, "rejected", command.seq, f"robot is in fault: {reason}", _name(command))
+        self._in_flight = []
+        snap = self.last_snapshot
+        if snap is not None:
+            self.last_snapshot = snap._replace(t_s=now, mode=Mode.FAULT, fault_reason=reason,
+                                               torque_left_nm=0.0, torque_right_nm=0.0)
+            self._publish_state(self.last_snapshot)
+
     def _publish_events(self, result: TickResult, commands: list[Command]) -> None:
         # The controller answers each command in order, with other events after.
         names = iter(_name(c) for c in commands)
+        offset = self._wall_offset_s
         for ev in result.events:
-            command = next(names, None) if ev.kind in ("accepted", "rejected") else None
-            if ev.kind == "rejected":
-                self.rejected += 1
-            self._event_pub.put(_wire_event(ev, command).encode())
+            answer = ev.kind in ("accepted", "rejected")
+            command = next(names, None) if answer else None
+            if answer:
+                with self._lock:
+                    self.commands_answered += 1
+                if ev.kind == "rejected":
+                    self.rejected += 1
+            self._emit(_wire_event(ev, command, offset))
 
     def _publish_state(self, snap: Snapshot) -> None:
-        self._state_pub.put(self.state_message(snap).encode())
+        self._outbox.send(self._state_pub.put, self.state_message(snap).encode(), droppable=True)
+
+    def counters(self) -> dict[str, float]:
+        """The loop statistics and message counters published in the state's ``loop`` map."""
+        loop = self.loop.stats().as_dict()
+        with self._lock:
+            loop.update(commands_received=self.commands_received, commands_answered=self.commands_answered,
+                        dropped_commands=self.dropped_commands, vision_dropped=self.vision_dropped,
+                        config_queries=self.config_queries)
+        loop.update(bad_frames=self.bad_frames, tick_errors=self.tick_errors,
+                    outbox_dropped=self._outbox.dropped)
+        if self.last_snapshot is not None:
+            loop["replans"] = self.last_snapshot.replans
+        if self._vision_latency:
+            lat = sorted(self._vision_latency)
+            loop["vision_to_estimate_p50"] = lat[len(lat) // 2]
+            loop["vision_to_estimate_p99"] = lat[min(len(lat) - 1, int(0.99 * len(lat)))]
+        return loop
 
     def state_message(self, snap: Snapshot) -> wire.State:
         ref = snap.reference
         est = snap.estimator
         target = None if snap.target is None else (snap.target.x, snap.target.y, snap.target.h)
-        loop = self.loop.stats().as_dict()
-        loop["dropped_commands"] = self.dropped_commands
-        loop["bad_frames"] = self.bad_frames
-        if self._vision_latency:
-            lat = sorted(self._vision_latency)
-            loop["vision_to_estimate_p50"] = lat[len(lat) // 2]
-            loop["vision_to_estimate_p99"] = lat[min(len(lat) - 1, int(0.99 * len(lat)))]
         return wire.State(
-            t=snap.t_s, team=self.team, id=self.id, mode=snap.mode.value,
+            t=snap.t_s + self._wall_offset_s, team=self.team, id=self.id, mode=snap.mode.value,
             pose=(snap.pose.x, snap.pose.y, snap.pose.h), vel=(snap.v_mps, snap.w_radps), target=target,
             localized=snap.localized, cov=snap.covariance, ref=(ref.x, ref.y, ref.h, ref.v, ref.w),
             error=(snap.error.x, snap.error.y, snap.error.h), vel_desired=(snap.v_desired_mps, snap.w_desired_radps),
@@ -212,7 +456,7 @@ class RobotNode:
             arrived=snap.arrived, vision_age=snap.vision_age_s,
             gating={"applied": est.frames_applied, "outliers": est.outliers_rejected, "too_late": est.too_late,
                     "out_of_order": est.out_of_order, "resets": est.resets},
-            loop=loop,
+            loop=self.counters(), fault_reason=snap.fault_reason,
         )
 
     # -- lifetime ----------------------------------------------------------------------
@@ -225,7 +469,8 @@ class RobotNode:
     def _brake_and_hold(self) -> None:
         with self._lock:
             self._inbox.clear()
-            self._inbox.append(("halt", wire.encode_halt()))
+            self._halts.clear()
+            self._halts.append(("halt", wire.encode_halt()))
         end = time.monotonic() + _SHUTDOWN_BRAKE_S
         stopped = threading.Event()
         while time.monotonic() < end:
@@ -236,13 +481,14 @@ class RobotNode:
             stopped.wait(self.loop.period_s)
         if self.last_snapshot is not None:
             self._publish_state(self.last_snapshot)
-        self.drive.write(time.time(), 0.0, 0.0)
+        self.drive.write(self._clock(), 0.0, 0.0, brake=True)
 
     def close(self) -> None:
         self._token.undeclare()
         self._queryable.undeclare()
         for sub in self._subs:
             sub.undeclare()
+        self._outbox.close()
         self.drive.close()
         self._state_pub.undeclare()
         self._event_pub.undeclare()
@@ -251,12 +497,20 @@ class RobotNode:
             self.session.close()
 
 
+def _check_unique(session: zenoh.Session, alive_key: str, who: str) -> None:
+    """Refuse to be a second process for one robot: someone holding its token answers."""
+    for reply in session.liveliness().get(alive_key, timeout=DUPLICATE_CHECK_S):
+        if getattr(reply, "ok", None) is not None:
+            raise RobotAlreadyRunning(f"robot {who} is already running (its alive token {alive_key} answers): "
+                                      "stop that process first, or pick another --id")
+
+
 def _name(command: Command) -> str:
     return COMMAND_NAMES[type(command)]
 
 
-def _wire_event(ev: Event, command: str | None) -> wire.Event:
-    return wire.Event(ev.t_s, ev.kind, ev.seq, ev.reason, command)
+def _wire_event(ev: Event, command: str | None, wall_offset_s: float) -> wire.Event:
+    return wire.Event(ev.t_s + wall_offset_s, ev.kind, ev.seq, ev.reason, command)
 
 
 # --- racbot robot ---------------------------------------------------------------------
@@ -271,6 +525,8 @@ def add_robot_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--start", type=float, nargs=3, metavar=("X", "Y", "H"), default=(0.0, 0.0, 0.0),
                    help="start pose of the --drive sim body (m, m, rad)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--drive-timeout", type=float, default=DRIVE_TIMEOUT_S, metavar="S",
+                   help=f"fault (wheels braked) when the drive sends no encoder data for this long (default {DRIVE_TIMEOUT_S})")
     add_net_args(p)
 
 
@@ -283,18 +539,32 @@ def main(args: argparse.Namespace) -> int:
     except (ValueError, OSError) as exc:
         print(f"racbot robot: {exc}", file=sys.stderr)
         return 2
-    net = net_from_args(args)
+    # A self-contained sim robot needs no field: unless told where to connect, it is the router.
+    net = net_from_args(args, listen_default=args.drive == "sim")
     factory = None
     if args.drive == "sim":
         from racbot.server.geometry import Pose
         from racbot.sim.drive import SimDrive
         start = Pose(*args.start)
-        t0 = time.time()
+        t0 = time.monotonic()
         factory = lambda s, k: SimDrive(config.robot, start, t0, seed=args.seed)  # noqa: E731
     # Zenoh callbacks run on other threads: let the control loop take the GIL back
     # within 0.5 ms instead of Python's default 5 ms.
     sys.setswitchinterval(0.0005)
-    node = RobotNode(net, args.team, args.id, config, drive_factory=factory)
+    try:
+        node = RobotNode(net, args.team, args.id, config, drive_factory=factory, drive_timeout_s=args.drive_timeout)
+    except RobotAlreadyRunning as exc:
+        print(f"racbot robot: {exc}", file=sys.stderr)
+        return 3
+    except ValueError as exc:
+        print(f"racbot robot: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # zenoh.ZError: nothing listens there, an endpoint in use, a bad config file
+        where = ", ".join(net.connect or net.listen)
+        print(f"racbot robot: cannot join the network at {where}: {exc}\n"
+              "  no field or router answers there: start one first, e.g. `racbot field --robots "
+              f"{args.team}:{args.id}`, or give --connect ENDPOINT", file=sys.stderr)
+        return 1
     # Everything built so far lives as long as the process: keep it out of the
     # cyclic collector so its full passes stay short inside the loop.
     gc.collect()

@@ -4,6 +4,7 @@
 ``read(now)`` steps the body at 1 kHz up to ``now`` (catching up at most
 ``max_catch_up_s``), the camera watches it, and ``vision(now)`` hands the
 controller the frames that have arrived.  Times are the caller's clock.
+``write(..., brake=True)`` holds the wheels still as a motor driver would.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ class SimDrive:
         self._dt = 1.0 / physics_rate_hz
         self._t0 = t0_s
         self._sim_t = 0.0
-        self._torques = (0.0, 0.0)
+        self._torques: tuple[float, float] | None = (0.0, 0.0)  # None: the motor drivers brake
+        self.last_data_s: float | None = None
         self._max_catch_up = max_catch_up_s
         self.skipped_s = 0.0
 
@@ -39,15 +41,17 @@ class SimDrive:
             self._sim_t += self._dt
             if self._sim_t >= self.camera.next_capture_s:
                 self.camera.step(self._sim_t, {_KEY: self.body.pose})
-            self.body.step(self._dt, self._torques)
+            torques = self._torques
+            self.body.step(self._dt, self.body.holding_torques() if torques is None else torques)
 
     def read(self, now_s: float) -> EncoderReading:
         self._advance(now_s)
         left, right = self.body.encoder_counts
+        self.last_data_s = now_s
         return EncoderReading(self._t0 + self._sim_t, left, right)
 
-    def write(self, now_s: float, torque_left_nm: float, torque_right_nm: float) -> None:
-        self._torques = (torque_left_nm, torque_right_nm)
+    def write(self, now_s: float, torque_left_nm: float, torque_right_nm: float, brake: bool = False) -> None:
+        self._torques = None if brake else (torque_left_nm, torque_right_nm)
 
     def vision(self, now_s: float) -> list[VisionPose]:
         out = []

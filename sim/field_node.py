@@ -8,7 +8,8 @@
 
 Torques hold until replaced, but the node is also the robots' motor
 drivers: a robot whose torques stop for ``torque_timeout_s`` (its process died
-or hangs) is braked to a stop, and held, until torques resume.
+or hangs) is braked to a stop, and held, until torques resume; a Torque with
+``brake`` set (a robot in fault) brakes and holds the same way.
 
 Its clock is ``time.time()``: sim time ``t`` is UNIX time ``t0 + t``, so
 every stamp on the wire is UNIX seconds as the protocol says.  Wakes are
@@ -84,9 +85,9 @@ class FieldNode:
             raise ValueError(f"torque_timeout_s must be > 0 s, got {torque_timeout_s!r}")
         self._torque_timeout_s = torque_timeout_s
         # Every key present from the start: callbacks replace values, never resize the dict.
-        # (left N·m, right N·m, time.monotonic() of receipt); never received: -inf.
-        self._torques: dict[RobotKey, tuple[float, float, float]] = {
-            key: (0.0, 0.0, -math.inf) for key in self.robots}
+        # (left N·m, right N·m, time.monotonic() of receipt, brake); never received: -inf.
+        self._torques: dict[RobotKey, tuple[float, float, float, bool]] = {
+            key: (0.0, 0.0, -math.inf, False) for key in self.robots}
         self._trips = 0
         self._tripped: set[RobotKey] = set()  # braked by the watchdog (not merely silent since the start)
         self._disturbs: queue.Queue[wire.Disturb] = queue.Queue(maxsize=disturb_queue)
@@ -120,7 +121,8 @@ class FieldNode:
         def on_torque(sample) -> None:  # a Zenoh thread: never raise
             try:
                 tq = wire.Torque.decode(sample.payload.to_bytes())
-                self._torques[key] = (tq.left, tq.right, time.monotonic())  # one atomic store; the loop reads the newest
+                # One atomic store; the loop reads the newest.
+                self._torques[key] = (tq.left, tq.right, time.monotonic(), tq.brake)
             except Exception:
                 self._count_bad()
         return on_torque
@@ -204,12 +206,15 @@ class FieldNode:
     def _apply_torques(self, now_mono: float) -> None:
         """The motor drivers' watchdog: fresh torques drive the wheels, stale ones brake them."""
         sim, timeout = self.sim, self._torque_timeout_s
-        for key, (left, right, received) in self._torques.items():
+        for key, (left, right, received, brake) in self._torques.items():
             if now_mono - received <= timeout:
                 if key in self._tripped:
                     self._tripped.discard(key)
                     print(f"field: {key[0]}/{key[1]} torques resumed", file=sys.stderr, flush=True)
-                sim.set_torque(key, left, right)
+                if not brake:
+                    sim.set_torque(key, left, right)
+                elif key not in sim.braking:
+                    sim.brake(key)
             elif key not in sim.braking:
                 sim.brake(key)
                 if received > -math.inf:

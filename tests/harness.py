@@ -1,6 +1,7 @@
-"""Start and end real ``racbot`` processes on 127.0.0.1 for the system tests.
+"""Start and end real ``racbot`` processes on 127.0.0.1 for the system tests, and watch them.
 
-Every wait is on an event (a line printed once a process is ready, a
+``Watch`` is a raw Zenoh + msgpack observer written from protocol.md alone
+(no import of the wire module).  Every wait is on an event (a line printed once a process is ready, a
 received message), bounded by a timeout; every process started is ended.
 """
 
@@ -10,7 +11,11 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from typing import Sequence
+
+import msgpack
+import zenoh
 
 TIMEOUT_S = 15.0
 
@@ -86,3 +91,92 @@ class Network:
     def close(self) -> None:
         for proc in reversed(self.processes):
             proc.stop()
+
+
+class Watch:
+    """Raw Zenoh subscriber to truth, events and states, with waits on conditions."""
+
+    def __init__(self, endpoint: str) -> None:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("transport/shared_memory/enabled", "false")
+        conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
+        self.session = zenoh.open(conf)
+        self.cond = threading.Condition()
+        self.truth: dict[str, dict] = {}
+        self.truth_log: dict[str, list[tuple[float, dict]]] = {}  # (time.monotonic() received, truth)
+        self.states: dict[str, dict] = {}
+        self.events: list[tuple[str, dict]] = []
+        self.alive: dict[str, bool] = {}
+        s = self.session
+        self._subs = [
+            s.declare_subscriber("racbot/sim/*/*/truth", self._on("truth")),
+            s.declare_subscriber("racbot/robot/*/*/state", self._on("states")),
+            s.declare_subscriber("racbot/robot/*/*/event", self._on_event),
+            s.liveliness().declare_subscriber("racbot/robot/*/*/alive", self._on_alive, history=True),
+        ]
+        self._pubs: dict[str, zenoh.Publisher] = {}
+
+    def _on(self, table: str):
+        def cb(sample: zenoh.Sample) -> None:
+            robot = "/".join(str(sample.key_expr).split("/")[2:4])
+            msg = msgpack.unpackb(sample.payload.to_bytes())
+            with self.cond:
+                getattr(self, table)[robot] = msg
+                if table == "truth":
+                    self.truth_log.setdefault(robot, []).append((time.monotonic(), msg))
+                self.cond.notify_all()
+        return cb
+
+    def truth_since(self, robot: str, t0: float) -> list[dict]:
+        """The truth samples of ``robot`` received since ``time.monotonic()`` was ``t0``."""
+        with self.cond:
+            return [m for t, m in self.truth_log.get(robot, []) if t >= t0]
+
+    def _on_event(self, sample: zenoh.Sample) -> None:
+        robot = "/".join(str(sample.key_expr).split("/")[2:4])
+        with self.cond:
+            self.events.append((robot, msgpack.unpackb(sample.payload.to_bytes())))
+            self.cond.notify_all()
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        robot = "/".join(str(sample.key_expr).split("/")[2:4])
+        with self.cond:
+            self.alive[robot] = sample.kind == zenoh.SampleKind.PUT
+            self.cond.notify_all()
+
+    def wait(self, predicate, timeout: float = TIMEOUT_S, what: str = "condition"):
+        with self.cond:
+            if not self.cond.wait_for(predicate, timeout):
+                raise AssertionError(f"timed out waiting for {what}")
+
+    def event(self, robot: str, kind: str, seq=None, since: int = 0, timeout: float = TIMEOUT_S) -> dict:
+        found: list[dict] = []
+
+        def match() -> bool:
+            found[:] = [e for r, e in self.events[since:] if r == robot and e["kind"] == kind
+                        and (seq is None or e["seq"] == seq)]
+            return bool(found)
+        self.wait(match, timeout, f"{kind} event from {robot} (seq {seq})")
+        return found[0]
+
+    def put(self, key: str, payload: bytes) -> None:
+        if key not in self._pubs:
+            pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                 priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
+            end = time.monotonic() + TIMEOUT_S
+            while not pub.matching_status.matching and time.monotonic() < end:
+                time.sleep(0.005)  # matching status is only polled here; bounded
+            self._pubs[key] = pub
+        self._pubs[key].put(payload)
+
+    def speed(self, robot: str) -> float:
+        return abs(self.truth[robot]["vel"][0])
+
+    def close(self) -> None:
+        for p in self._pubs.values():
+            p.undeclare()
+        for s in self._subs:
+            s.undeclare()
+        self.session.close()

@@ -13,97 +13,15 @@ import math
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import msgpack
 import pytest
-import zenoh
 
-from harness import TIMEOUT_S, Network
+from harness import Network, Watch
 from racbot.client import Field
 
 ROBOTS = [("blue", 0), ("blue", 1), ("yellow", 0)]
-
-
-class Watch:
-    """Raw Zenoh subscriber to truth, events and states, with waits on conditions."""
-
-    def __init__(self, endpoint: str) -> None:
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"client"')
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5("transport/shared_memory/enabled", "false")
-        conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
-        self.session = zenoh.open(conf)
-        self.cond = threading.Condition()
-        self.truth: dict[str, dict] = {}
-        self.states: dict[str, dict] = {}
-        self.events: list[tuple[str, dict]] = []
-        self.alive: dict[str, bool] = {}
-        s = self.session
-        self._subs = [
-            s.declare_subscriber("racbot/sim/*/*/truth", self._on("truth")),
-            s.declare_subscriber("racbot/robot/*/*/state", self._on("states")),
-            s.declare_subscriber("racbot/robot/*/*/event", self._on_event),
-            s.liveliness().declare_subscriber("racbot/robot/*/*/alive", self._on_alive, history=True),
-        ]
-        self._pubs: dict[str, zenoh.Publisher] = {}
-
-    def _on(self, table: str):
-        def cb(sample: zenoh.Sample) -> None:
-            robot = "/".join(str(sample.key_expr).split("/")[2:4])
-            with self.cond:
-                getattr(self, table)[robot] = msgpack.unpackb(sample.payload.to_bytes())
-                self.cond.notify_all()
-        return cb
-
-    def _on_event(self, sample: zenoh.Sample) -> None:
-        robot = "/".join(str(sample.key_expr).split("/")[2:4])
-        with self.cond:
-            self.events.append((robot, msgpack.unpackb(sample.payload.to_bytes())))
-            self.cond.notify_all()
-
-    def _on_alive(self, sample: zenoh.Sample) -> None:
-        robot = "/".join(str(sample.key_expr).split("/")[2:4])
-        with self.cond:
-            self.alive[robot] = sample.kind == zenoh.SampleKind.PUT
-            self.cond.notify_all()
-
-    def wait(self, predicate, timeout: float = TIMEOUT_S, what: str = "condition"):
-        with self.cond:
-            if not self.cond.wait_for(predicate, timeout):
-                raise AssertionError(f"timed out waiting for {what}")
-
-    def event(self, robot: str, kind: str, seq=None, since: int = 0, timeout: float = TIMEOUT_S) -> dict:
-        found: list[dict] = []
-
-        def match() -> bool:
-            found[:] = [e for r, e in self.events[since:] if r == robot and e["kind"] == kind
-                        and (seq is None or e["seq"] == seq)]
-            return bool(found)
-        self.wait(match, timeout, f"{kind} event from {robot} (seq {seq})")
-        return found[0]
-
-    def put(self, key: str, payload: bytes) -> None:
-        if key not in self._pubs:
-            pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                                 priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
-            end = time.monotonic() + TIMEOUT_S
-            while not pub.matching_status.matching and time.monotonic() < end:
-                time.sleep(0.005)  # matching status is only polled here; bounded
-            self._pubs[key] = pub
-        self._pubs[key].put(payload)
-
-    def speed(self, robot: str) -> float:
-        return abs(self.truth[robot]["vel"][0])
-
-    def close(self) -> None:
-        for p in self._pubs.values():
-            p.undeclare()
-        for s in self._subs:
-            s.undeclare()
-        self.session.close()
 
 
 @pytest.fixture(scope="module")
