@@ -10,10 +10,11 @@ blue/0 while it drives, in turn on its robot key, its team's key and everyone's
 - phase A, quiet: blue/0 is driven by a setVelocity (1 m/s, alternately along +x
   and -x), halted once in truth it is above 0.5 m/s;
 - phase B, flood: a second process (this file with ``--flood``) sends blue/0
-  ``--rate`` valid setPosition a second (``v_max`` 1 m/s; the target a point a
-  quarter turn ahead of blue/0 on a 1 m circle, so it changes with every
-  message and blue/0 never slows of its own accord), and each halt goes once
-  blue/0 is above 0.5 m/s.
+  ``--rate`` valid setPosition a second (``v_max`` 1 m/s; the target the next
+  corner of a square inscribed in a 1.5 m circle, moved on once blue/0 is
+  within 0.3 m of it: the same target repeated, as a strategy sending every
+  tick does, so the running plan is kept and blue/0 keeps driving), and each
+  halt goes once blue/0 is above 0.5 m/s.
 
 Per halt: send -> blue/0's ``accepted`` event with the halt's seq (robot-key
 halts echo it; team and all halts carry it too), send -> its ``halted`` event
@@ -63,7 +64,8 @@ MOVING_MPS = 0.5         # a halt is sent once blue/0 is this fast in ground tru
 STILL_MPS = 0.05         # "still": the first truth sample under this speed
 FLOOD_V_MAX_MPS = 1.0    # the cap every flood setPosition carries
 SPEED_SLACK_MPS = 0.05   # truth above the cap by more than this fails the run
-CIRCLE_CENTRE, CIRCLE_RADIUS_M = (-2.0, 0.0), 1.0  # the flood drives blue/0 round this circle (m)
+CIRCLE_CENTRE, CIRCLE_RADIUS_M = (-2.0, 0.0), 1.5  # the flood drives blue/0 round this circle's square (m)
+CORNER_REACHED_M = 0.3
 FLOOD_SEQ = 5_000_000
 HALT_SEQ = 3_000_000
 
@@ -73,10 +75,11 @@ HALT_SEQ = 3_000_000
 def flood(endpoint: str, key: str, rate: float, duration: float) -> int:
     """Send valid setPositions to ``key`` at ``rate``/s for ``duration`` s (or until SIGTERM).
 
-    The target is a carrot on a circle (CIRCLE_CENTRE, CIRCLE_RADIUS_M) a quarter
-    turn ahead of blue/0 as ground truth places it, so it varies with every
-    message and the robot never has to slow down of its own accord: a slow
-    truth sample after a halt is the halt's doing.  Prints ``ready`` once
+    The target is one of the four corners of a square inscribed in the circle
+    (CIRCLE_CENTRE, CIRCLE_RADIUS_M), moved on to the next once ground truth puts
+    blue/0 within CORNER_REACHED_M of it; in between the same target is sent
+    again and again, which keeps the running plan (a new target every message
+    would make the robot brake and plan afresh each tick).  Prints ``ready`` once
     matched, then one JSON line ``{"sent", "seconds", "rate"}``.
     """
     stop = threading.Event()
@@ -103,6 +106,7 @@ def flood(endpoint: str, key: str, rate: float, duration: float) -> int:
         end = t0 + duration
         pause = threading.Event()
         cx, cy = CIRCLE_CENTRE
+        corner = 0
         while not stop.is_set():
             now = time.monotonic()
             if now >= end:
@@ -111,8 +115,11 @@ def flood(endpoint: str, key: str, rate: float, duration: float) -> int:
             if sent >= due:
                 pause.wait(0.0005)
                 continue
-            ahead = math.atan2(where[1] - cy, where[0] - cx) + math.pi / 2
-            x, y = cx + CIRCLE_RADIUS_M * math.cos(ahead), cy + CIRCLE_RADIUS_M * math.sin(ahead)
+            x, y = (cx + CIRCLE_RADIUS_M * math.cos(corner * math.pi / 2),
+                    cy + CIRCLE_RADIUS_M * math.sin(corner * math.pi / 2))
+            if math.dist(where, (x, y)) < CORNER_REACHED_M:
+                corner = (corner + 1) % 4
+                continue
             while sent < due:
                 pub.put(msgpack.packb({"x": x, "y": y, "seq": FLOOD_SEQ + sent, "v_max": FLOOD_V_MAX_MPS}))
                 sent += 1
