@@ -9,9 +9,12 @@ offset ``received_local - sent_remote``, taking the smallest offset seen over
 a sliding window: the sample that crossed the network fastest is the best
 estimate of the clocks' difference (transport delay, sub-millisecond on a
 LAN, is taken as zero), and samples delivered late in a burst (after this
-process was frozen, say) are not mistaken for fresh ones.  A step of the
-remote clock is followed at once when it moves the offset down and within
-one window when it moves it up.
+process was frozen, say) are not mistaken for fresh ones.  The window spans
+``window_s`` of *observed* time: a silence (no samples, or this process
+frozen) does not count, so the minimum from before it is kept until the
+samples after it have filled a window, and a burst of stale samples after a
+freeze cannot take its place.  A step of the remote clock is followed at
+once when it moves the offset down and within one window when it moves it up.
 
 Pure arithmetic on times passed in: nothing here reads a clock.
 """
@@ -21,24 +24,33 @@ from __future__ import annotations
 from collections import deque
 
 
+# A silence longer than this between two samples counts as this long in the window (s).
+_MAX_COUNTED_GAP_S = 0.1
+
+
 class RemoteClock:
-    """Sliding-window minimum of ``local - remote`` over ``window_s`` of local time."""
+    """Sliding-window minimum of ``local - remote`` over ``window_s`` of observed time."""
 
     def __init__(self, window_s: float) -> None:
         if not window_s > 0:
             raise ValueError(f"window_s must be > 0, got {window_s!r}")
         self.window_s = window_s
-        # (local time, offset), offsets increasing: the front is the window's minimum.
+        # (observed time, offset), offsets increasing: the front is the window's minimum.
         self._mins: deque[tuple[float, float]] = deque()
+        self._observed_s = 0.0           # local time with silences cut to _MAX_COUNTED_GAP_S
+        self._last_local_s: float | None = None
 
     def observe(self, remote_s: float, local_s: float) -> float:
         """Record that a message stamped ``remote_s`` arrived at ``local_s``; returns the offset."""
+        if self._last_local_s is not None:
+            self._observed_s += min(max(local_s - self._last_local_s, 0.0), _MAX_COUNTED_GAP_S)
+        self._last_local_s = local_s
         offset = local_s - remote_s
-        mins = self._mins
+        now, mins = self._observed_s, self._mins
         while mins and mins[-1][1] >= offset:
             mins.pop()
-        mins.append((local_s, offset))
-        horizon = local_s - self.window_s
+        mins.append((now, offset))
+        horizon = now - self.window_s
         while mins[0][0] < horizon:
             mins.popleft()
         return mins[0][1]

@@ -180,7 +180,12 @@ def test_a_robot_frozen_mid_drive_resumes_nothing_stale(net, watch):
     finally:
         proc.send_signal(signal.SIGCONT)
     resumed = time.monotonic()
-    halted = watch.event(robot, "halted", seq, since=start)
+    try:
+        halted = watch.event(robot, "halted", seq, since=start)
+    except AssertionError:
+        raise AssertionError(f"no halted event after the freeze; {robot} said "
+                             f"{[(e['kind'], e['seq'], e['reason']) for r, e in watch.events[start:] if r == robot]}, "
+                             f"state {watch.states[robot]['mode']}") from None
     assert "stall" in halted["reason"]
     after = _still_for(watch, robot, 1.5)
     # The field's watchdog braked the frozen robot; back, it holds where it is: no reversal
