@@ -4,8 +4,8 @@ Get a :class:`Robot` from :meth:`racbot.client.api.Field.robot`; the module
 docstring of :mod:`racbot.client.api` says which thread runs what.
 ``set_velocity(renew=True)`` keeps a :class:`_Renewal` thread re-sending the
 command every ttl/3, until the robot times out or has answered none of them
-for two ttls (the link is cut: the robot has braked, and a renewal arriving
-when the link returns must not restart it).
+for two ttls and at least 3 s (the link is cut: the robot has braked, and a
+renewal arriving when the link returns must not restart it).
 """
 
 from __future__ import annotations
@@ -32,8 +32,10 @@ CONFIG_TIMEOUT_S = 2.0
 RENEWALS_PER_TTL = 3
 # Longest a command call waits for a renewal thread to finish its current send.
 _JOIN_TIMEOUT_S = 3.0
-# A renewal stops when the robot has accepted none of its sends for this many ttls.
+# A renewal stops when the robot has accepted none of its sends for this many ttls, and
+# at least this long (a loaded machine can delay answers by a second).
 _SILENT_TTLS = 2.0
+_SILENT_MIN_S = 3.0
 # Renewal seqs remembered to tell the robot's answers to them from other senders' commands.
 _RENEWAL_SEQS_KEPT = 64
 
@@ -96,7 +98,7 @@ class _Renewal:
         try:
             while not self._stop.wait(max(0.0, self.t0 + k * self.period_s - time.monotonic())):
                 silent_s = time.monotonic() - self._answered_s
-                if silent_s > _SILENT_TTLS * self.ttl_s:
+                if silent_s > max(_SILENT_TTLS * self.ttl_s, _SILENT_MIN_S):
                     # Cut off: the robot has braked on its ttl.  Renewing blindly would
                     # restart it the moment the link returns, on a command nobody re-issued.
                     self.stop(f"no answer from the robot for {silent_s:.1f} s: it braked when its ttl ran out")
@@ -320,8 +322,8 @@ class Robot:
         The robot holds it for ``ttl`` s (at most ``wire.MAX_TTL_S``).  With
         ``renew`` (and once accepted) a daemon thread re-sends it every ttl/3
         until :meth:`cancel_velocity`, another command, a halt or a command
-        from another sender, the robot's ``timeout`` (or two ttls without an
-        answer: cut off, the robot has braked), or :meth:`Field.close`;
+        from another sender, the robot's ``timeout`` (or two ttls, at least
+        3 s, without an answer: cut off, the robot has braked), or :meth:`Field.close`;
         without, the robot brakes after ``ttl``.  Returns the first send's answer.
         """
         check_finite(v=v, angle=angle)

@@ -9,6 +9,8 @@ One control tick (``Controller.tick(now_s, encoder_counts, vision, commands)``):
     latency     │                        ▼
     compensated)│               kinematic controller (Kanayama, eqs. 10-11)
                 │               + terminal posture regulator near the goal
+                │                        │
+                │               output limiter (speed, acceleration, field edge)
                 │                        │ (v_d, ω_d)
    encoders ────┴── wheel speeds ──► adaptive velocity control (MRAC, eqs. 12-13)
                                          │ (F, M)
@@ -16,7 +18,7 @@ One control tick (``Controller.tick(now_s, encoder_counts, vision, commands)``):
                                  torque allocation (eqs. 1-2) ──► (τ_left, τ_right)
 
 Modules, one per block: ``planner``, ``geometry`` (pose error, wrap),
-``kinematic``, ``adaptive``, ``allocation``, ``estimator``; ``controller``
+``kinematic`` (with the ``OutputLimiter``), ``adaptive``, ``allocation``, ``estimator``; ``controller``
 wires them and owns the command state machine; ``config`` holds the
 parameters.  Nothing in this package reads a clock, touches the network or
 imports a codec or a viewer: time and data are passed in.

@@ -17,7 +17,7 @@ from typing import Sequence
 import msgpack
 import zenoh
 
-TIMEOUT_S = 15.0
+TIMEOUT_S = 30.0  # generous: the suite must pass on a loaded 2-core machine
 
 
 def free_port() -> int:

@@ -383,15 +383,22 @@ def test_config_get_and_set(fake: FakeField, field: Field) -> None:
         field.robot("blue", 7).get_config(timeout=0.2)
 
 
+def _library_threads() -> list[threading.Thread]:
+    # The library's own threads, by name.  (threading.active_count() also counts the
+    # placeholders Python makes for Zenoh's worker threads when they run a callback,
+    # and Zenoh starts more of those on a loaded machine.)
+    return [t for t in threading.enumerate() if t.name.startswith("racbot-")]
+
+
 def test_field_context_manager_closes_everything(fake: FakeField) -> None:
-    baseline = threading.active_count()
+    before = set(_library_threads())
     with Field(NetConfig(connect=(fake.endpoint,))) as field:
         robot = field.robot("blue", 0)
         field.on_robots(lambda ref, alive: None)
         assert robot.set_velocity(0.5, 0.0, ttl=0.3).accepted and robot.renewing
-        assert threading.active_count() > baseline
+        assert set(_library_threads()) > before
     assert field.closed and not robot.renewing
-    assert threading.active_count() == baseline
+    assert set(_library_threads()) == before
     with pytest.raises(RuntimeError, match="closed"):
         robot.halt()
 

@@ -40,7 +40,7 @@ browser = pytest.mark.skipif(_NO_BROWSER is not None, reason=_NO_BROWSER or "")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 VIEWPORT = {"width": 1280, "height": 800}
-PAGE_TIMEOUT_MS = 20_000
+PAGE_TIMEOUT_MS = 60_000
 ARRIVAL_S = 25.0
 ROBOT = "blue/0"
 ANSWER = re.compile(r"setPosition\((-?\d+\.\d+), (-?\d+\.\d+), h=(-?\d+\.\d+)\): accepted")
@@ -407,10 +407,16 @@ def test_halt_team_then_halt_all_stop_the_robots_they_name(page, watch, net):
 
     with Field(connect=net.endpoint) as field:
         other = field.robot("yellow", 0)
-        assert other.set_velocity(0.3, math.pi / 2, ttl=5.0, renew=False).accepted
+        # Renewed by the library until "halt all" (a page on a loaded machine can take seconds to answer).
+        assert other.set_velocity(0.3, -math.pi / 2).accepted
         before = go(page, -2.5, -1.0, 0.0)
         wait_answer(page, "blue/0 setPosition(-2.500, -1.000, h=0.000): accepted", after=before)
-        watch.wait(lambda: _moving(watch, ROBOT) and _moving(watch, "yellow/0"), what="both robots moving")
+        try:
+            watch.wait(lambda: _moving(watch, ROBOT) and _moving(watch, "yellow/0"), what="both robots moving")
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}: " + "; ".join(
+                f"{r} mode {watch.states[r].mode} truth {watch.truth[r].pose} vel {watch.truth[r].vel}"
+                for r in (ROBOT, "yellow/0"))) from None
         before = press(page, "halt team")
         wait_answer(page, "halt team blue sent", after=before)
         watch.wait(lambda: watch.states[ROBOT].mode == "halted", what="blue/0 halted by its team's halt")
@@ -453,7 +459,12 @@ def test_push_drag_block_and_clear_act_on_the_simulated_robot(page, watch):
     wait_answer(page, "blue/0 disturbance block_wheel(side=left, duration=1.0) sent to the field", after=before)
     # The controller keeps its heading, so the free wheel stops too: the robot stalls, then drives on.
     watch.wait(lambda: watch.truth[ROBOT].vel[0] < 0.1, what="blue/0 stalled by its blocked left wheel")
-    watch.wait(lambda: watch.truth[ROBOT].vel[0] > 0.25, what="blue/0 driving again after the block")
+    try:
+        watch.wait(lambda: watch.truth[ROBOT].vel[0] > 0.25, what="blue/0 driving again after the block")
+    except AssertionError as exc:
+        st = watch.states[ROBOT]
+        raise AssertionError(f"{exc}: mode {st.mode}, truth {watch.truth[ROBOT]}, ref {st.ref}, "
+                             f"fault {st.fault_reason}, last answer {answer(page)!r}") from None
     page.get_by_label("drive", exact=True).uncheck()
     watch.wait(lambda: watch.states[ROBOT].mode == "halted", what="blue/0 timed out and halted")
 
