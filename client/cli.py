@@ -32,7 +32,7 @@ def _scenario(args: argparse.Namespace) -> int:
         for name, fn in SCENARIOS.items():
             doc = (fn.__doc__ or "").strip().splitlines()[0]
             print(f"{name:18s} {doc}")
-        return 0 if args.list else 2
+        return 0
     if args.name not in SCENARIOS:
         print(f"racbot: unknown scenario {args.name!r}; known: {', '.join(SCENARIOS)}", file=sys.stderr)
         return 2
@@ -97,6 +97,15 @@ def _router(args: argparse.Namespace) -> int:
     return 0
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("racbot-rt")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown"
+
+
 def build_parser() -> argparse.ArgumentParser:
     from racbot.client.net import add_net_args
     from racbot.server.node import add_robot_args
@@ -106,6 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     from racbot.sim.field_node import add_field_args
 
     parser = argparse.ArgumentParser(prog="racbot", description="RACBOT-RT: control for differential-drive soccer robots")
+    parser.add_argument("--version", action="version", version=f"racbot {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     fd = sub.add_parser("field", help="run the simulated field: robots' physics, drives and the camera")
     add_field_args(fd)

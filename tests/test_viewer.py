@@ -55,6 +55,7 @@ class Watch:
         self.cond = threading.Condition()
         self.truth: dict[str, wire.Truth] = {}
         self.states: dict[str, wire.State] = {}
+        self.state_log: list[wire.State] = []  # every state received, in order
         self._subs = [self.session.declare_subscriber(self.keys.all_truth(), self._on_truth),
                       self.session.declare_subscriber(self.keys.all_states(), self._on_state)]
 
@@ -68,6 +69,7 @@ class Watch:
         state = wire.State.decode(sample.payload.to_bytes())
         with self.cond:
             self.states[f"{state.team}/{state.id}"] = state
+            self.state_log.append(state)
             self.cond.notify_all()
 
     def wait(self, predicate, timeout: float = TIMEOUT_S, what: str = "condition") -> None:
@@ -295,7 +297,9 @@ def test_go_button_drives_blue0_there_in_ground_truth(page, watch):
     before = go(page, -0.8, 0.6, 0.5)
     text = wait_answer(page, "blue/0 setPosition(-0.800, 0.600, h=0.500): accepted", after=before)
     assert "seq=" in text
-    watch.wait(lambda: watch.at_rest_at(ROBOT, -0.8, 0.6), ARRIVAL_S, "blue/0 at rest at (-0.8, 0.6)")
+    # Arrived by its own account (position and heading; "at rest" alone is also true while it turns in place).
+    watch.wait(lambda: watch.at_rest_at(ROBOT, -0.8, 0.6) and watch.states[ROBOT].arrived
+               and watch.states[ROBOT].target == (-0.8, 0.6, 0.5), ARRIVAL_S, "blue/0 arrived at (-0.8, 0.6)")
     assert abs(math.remainder(watch.truth[ROBOT].pose[2] - 0.5, 2 * math.pi)) < math.radians(2)
 
 
@@ -360,18 +364,20 @@ def test_drive_toggle_renews_set_velocity_until_switched_off(page, watch):
 
 @browser
 def test_hide_from_vision_reaches_the_simulated_field(page, watch):
+    since = len(watch.state_log)
     before = press(page, "hide from vision 1 s")
     wait_answer(page, "blue/0 disturbance hide(duration=1.0) sent to the field", after=before)
-    # The robot's newest vision sample ages while the camera does not see it (1 s).
+    # The robot's newest vision sample ages while the camera does not see it (1 s); every state
+    # since the press counts (a loaded machine can show the page's answer late in the second).
     ages: list[float] = []
 
     def unseen() -> bool:
-        ages.append(watch.states[ROBOT].vision_age or 0.0)
-        return ages[-1] > 0.4
+        ages[:] = [s.vision_age or 0.0 for s in watch.state_log[since:] if f"{s.team}/{s.id}" == ROBOT]
+        return max(ages, default=0.0) > 0.4
     try:
         watch.wait(unseen, what="blue/0 unseen for 0.4 s")
     except AssertionError as exc:
-        raise AssertionError(f"{exc}; largest vision age seen {max(ages):.3f} s in {len(ages)} states") from None
+        raise AssertionError(f"{exc}; largest vision age seen {max(ages, default=0.0):.3f} s in {len(ages)} states") from None
     watch.wait(lambda: (watch.states[ROBOT].vision_age or 1.0) < 0.2, what="blue/0 seen again")
 
 
