@@ -251,7 +251,7 @@ class SafetyParams:
 
     replan_lag_m: float = 0.1
     replan_lag_rad: float = 0.5
-    stall_s: float = 0.5
+    stall_s: float = 1.0
     dt_min_s: float = 1e-4
     dt_max_periods: float = 2.0
     boundary_margin_m: float = 0.02

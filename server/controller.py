@@ -35,6 +35,7 @@ Safety, whatever the reference, the estimate or the clock do
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 from enum import Enum
@@ -197,6 +198,7 @@ class Controller:
         self._cmd_v_max: float | None = None  # the running setPosition's own v_max
         self._halt_reason = _HALTED_REASON    # what the next ``halted`` event says
         self._anchor_pending = False          # a brake waits for a fresh wheel-speed measurement
+        self._anchor_after_s = -math.inf      # ... from encoder samples taken after this time
         self._stale_since_s: float | None = None  # after a stall: re-anchor the hold on fresh vision
         self._fault_reason: str | None = None
         self._replans = 0
@@ -397,6 +399,9 @@ class Controller:
         # measurement, then brake from it (``_anchor_pending``).
         self._brake(now_s, pose, 0.0, 0.0, f"the control loop {what}: {dropped}; {_HALTED_REASON}")
         self._anchor_pending = True
+        # Samples taken before the loop came back (delivered late, in a burst) measure the
+        # speed the robot had while frozen, not the one it has: the anchor waits for newer ones.
+        self._anchor_after_s = now_s - self._period_s
         self._correction, self._correction_rate = (0.0, 0.0), (0.0, 0.0)
 
     # -- the tick -------------------------------------------------------------
@@ -474,7 +479,7 @@ class Controller:
             self._timed_out = True
             self._brake(now_s, pose, v_meas, w_meas, _HALTED_REASON)
             events.append(Event(now_s, "timeout", self._active_seq, "setVelocity not renewed within its ttl: braking"))
-        if self._anchor_pending and len(counts) > 1:
+        if self._anchor_pending and len(counts) > 1 and counts[0][0] >= self._anchor_after_s:
             self._anchor_pending = False
             self._brake(now_s, pose, v_meas, w_meas, self._halt_reason)
         if self._stale_since_s is not None and not self._anchor_pending:
