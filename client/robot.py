@@ -3,9 +3,11 @@
 Get a :class:`Robot` from :meth:`racbot.client.api.Field.robot`; the module
 docstring of :mod:`racbot.client.api` says which thread runs what.
 ``set_velocity(renew=True)`` keeps a :class:`_Renewal` thread re-sending the
-command every ttl/3, until the robot times out or has answered none of them
-for two ttls and at least 3 s (the link is cut: the robot has braked, and a
-renewal arriving when the link returns must not restart it).
+command every ttl/3, until the robot has answered none of them for two ttls
+and at least 3 s (the link is cut: the robot has braked, and a renewal
+arriving when the link returns must not restart it).  A renewal that was
+merely late (the robot timed out and braked) goes on: the next one restarts
+the robot, as the strategy still asks.
 """
 
 from __future__ import annotations
@@ -64,8 +66,6 @@ class _Renewal:
             ours = event.seq in self._seqs
         if event.kind == "accepted" and ours:
             self._answered_s = time.monotonic()
-        elif event.kind == "timeout" and ours:
-            self.stop(f"the robot timed out: {event.reason}")
         elif event.kind == "rejected" and ours:
             self.stop(f"renewal rejected: {event.reason}")
         elif event.kind == "accepted" and not ours:
@@ -322,8 +322,8 @@ class Robot:
         The robot holds it for ``ttl`` s (at most ``wire.MAX_TTL_S``).  With
         ``renew`` (and once accepted) a daemon thread re-sends it every ttl/3
         until :meth:`cancel_velocity`, another command, a halt or a command
-        from another sender, the robot's ``timeout`` (or two ttls, at least
-        3 s, without an answer: cut off, the robot has braked), or :meth:`Field.close`;
+        from another sender, two ttls (at least 3 s) without an answer (cut
+        off: the robot has braked), or :meth:`Field.close`;
         without, the robot brakes after ``ttl``.  Returns the first send's answer.
         """
         check_finite(v=v, angle=angle)

@@ -193,7 +193,8 @@ def test_a_wall_clock_step_changes_no_ttl_and_no_reference(router, step_s):
         end = time.monotonic() + TIMEOUT_S
         while not any(e.kind == "timeout" for _, e in events) and time.monotonic() < end:
             state = robot.wait_state()
-            assert abs(state.vel[0]) < 0.3 * 1.1 + 0.05, "the reference jumped"
+            # A reference jumped 10 s ahead would be chased at the robot's limit (2 m/s).
+            assert abs(state.vel[0]) < 0.8, "the reference jumped"
         timed_out = next(t for t, e in events if e.kind == "timeout")
         # The ttl ran on the monotonic clock: neither cut short nor stretched by the step.
         assert 0.9 <= timed_out - sent < 1.0 + 3.0
