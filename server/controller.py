@@ -472,6 +472,10 @@ class Controller:
             command = self._answer(now_s, commands, events)
             if command is not None:
                 self._start(now_s, command, pose, v_meas, w_meas, was_braking)
+                if self.mode is _HALTED and isinstance(command, Halt):
+                    # Every accepted halt is followed by a ``halted`` with its seq, even when
+                    # there was nothing left to brake.
+                    events.append(Event(now_s, "halted", command.seq, "already halted: holding its pose"))
 
         mode = self.mode
         if mode is _VELOCITY and self._velocity_expires_s is not None and now_s >= self._velocity_expires_s:

@@ -127,7 +127,13 @@ def test_floods_of_commands_never_delay_or_lose_a_halt(net, watch):
             watch.put(key, msgpack.packb({"seq": seq}))
             answer = watch.event(robot, "accepted", seq, since=start)
             assert answer["command"] == "halt"
-            watch.event(robot, "halted", seq, since=start)  # obeyed: braked to a stop under the flood
+            try:
+                watch.event(robot, "halted", seq, since=start)  # obeyed: braked to a stop under the flood
+            except AssertionError:
+                said = [(e["kind"], e["seq"], e["reason"][:60]) for r, e in watch.events[start:]
+                        if r == robot and e.get("command") != "setPosition"]
+                raise AssertionError(f"halt {seq} accepted but never halted; {robot} said {said[:20]}, "
+                                     f"state {watch.states[robot]['mode']}") from None
     finally:
         flood.kill()
         flood.wait(10)
