@@ -285,6 +285,10 @@ class RobotNode:
                 self._answer(now_s, "rejected", exc.seq, exc.reason, name if name in wire.COMMANDS else None)
         return commands
 
+    def _emit_own(self, event: Event) -> None:
+        """A controller event that answers no command (arrived, halted, timeout, fault)."""
+        self._emit(wire.Event(event.t_s + self._wall_offset_s, event.kind, event.seq, event.reason, None))
+
     def _answer(self, now_s: float, kind: str, seq: int | None, reason: str, command: str | None) -> None:
         if kind == "rejected":
             self.rejected += 1
@@ -382,7 +386,7 @@ class RobotNode:
             event = self.controller.recover(now, f"drive answers again after {gap:.2f} s: "
                                                  "holding here; send a new command")
         if event is not None:
-            self._emit(_wire_event(event, None, self._wall_offset_s))
+            self._emit_own(event)
 
     def _tick_failed(self, now: float, exc: Exception) -> None:
         """A tick raised: brake, fault with the reason, answer its commands; the loop goes on."""
@@ -399,7 +403,7 @@ class RobotNode:
         except Exception:
             event = None
         if event is not None:
-            self._emit(_wire_event(event, None, self._wall_offset_s))
+            self._emit_own(event)
         for command in self._in_flight:
             self._answer(now, "rejected", command.seq, f"robot is in fault: {reason}", _name(command))
         self._in_flight = []
@@ -412,16 +416,11 @@ class RobotNode:
     def _publish_events(self, result: TickResult, commands: list[Command]) -> None:
         # The controller answers each command in order, with other events after.
         names = iter(_name(c) for c in commands)
-        offset = self._wall_offset_s
         for ev in result.events:
-            answer = ev.kind in ("accepted", "rejected")
-            command = next(names, None) if answer else None
-            if answer:
-                with self._lock:
-                    self.commands_answered += 1
-                if ev.kind == "rejected":
-                    self.rejected += 1
-            self._emit(_wire_event(ev, command, offset))
+            if ev.kind in ("accepted", "rejected"):
+                self._answer(ev.t_s, ev.kind, ev.seq, ev.reason, next(names, None))
+            else:
+                self._emit_own(ev)
 
     def _publish_state(self, snap: Snapshot) -> None:
         self._outbox.send(self._state_pub.put, self.state_message(snap).encode(), droppable=True)
@@ -507,10 +506,6 @@ def _check_unique(session: zenoh.Session, alive_key: str, who: str) -> None:
 
 def _name(command: Command) -> str:
     return COMMAND_NAMES[type(command)]
-
-
-def _wire_event(ev: Event, command: str | None, wall_offset_s: float) -> wire.Event:
-    return wire.Event(ev.t_s + wall_offset_s, ev.kind, ev.seq, ev.reason, command)
 
 
 # --- racbot robot ---------------------------------------------------------------------
