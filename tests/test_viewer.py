@@ -417,8 +417,11 @@ def test_halt_team_then_halt_all_stop_the_robots_they_name(page, watch, net):
         assert other.set_velocity(0.3, -math.pi / 2).accepted
         before = go(page, -2.5, -1.0, 0.0)
         wait_answer(page, "blue/0 setPosition(-2.500, -1.000, h=0.000): accepted", after=before)
+        # Both robots under way: blue/0 on its setPosition, yellow/0 on its renewed setVelocity (on a
+        # loaded machine the page can answer after blue/0 has arrived, or yellow/0 has reached the edge).
         try:
-            watch.wait(lambda: _moving(watch, ROBOT) and _moving(watch, "yellow/0"), what="both robots moving")
+            watch.wait(lambda: watch.states[ROBOT].mode == "position" and watch.states[ROBOT].target == (-2.5, -1.0, 0.0)
+                       and watch.states["yellow/0"].mode == "velocity", what="both robots under way")
         except AssertionError as exc:
             raise AssertionError(f"{exc}: " + "; ".join(
                 f"{r} mode {watch.states[r].mode} truth {watch.truth[r].pose} vel {watch.truth[r].vel}"
@@ -457,7 +460,11 @@ def test_push_drag_block_and_clear_act_on_the_simulated_robot(page, watch):
     watch.wait(lambda: abs(forward_torque()) < 0.2 * 1.5 * radius, timeout=20.0,
                what="blue/0 no longer holding against a cable")
 
-    # A blocked left wheel while driving.
+    # A blocked left wheel while driving (along +x, from far enough back that a slow page
+    # cannot let the robot reach the field's edge first).
+    before = go(page, -3.5, 0.0, 0.0)
+    wait_answer(page, "blue/0 setPosition(-3.500, 0.000, h=0.000): accepted", after=before)
+    watch.wait(lambda: watch.at_rest_at(ROBOT, -3.5, 0.0) and watch.states[ROBOT].arrived, what="blue/0 at (-3.5, 0)")
     page.get_by_label("speed (m/s)", exact=True).fill("0.3")
     page.get_by_label("drive", exact=True).check()
     watch.wait(lambda: watch.truth[ROBOT].vel[0] > 0.2, what="blue/0 driving")
