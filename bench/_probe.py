@@ -1,7 +1,7 @@
 """What the fuzz campaign and the flood bench share: a loopback fleet and a raw Zenoh observer.
 
 Written from protocol.md alone, like ``tests/test_system.py``'s ``Watch``: raw
-``zenoh`` + ``msgpack``, keys spelled out, no import of ``racbot.client.wire``
+``zenoh`` + ``msgpack``, keys spelled out, no import of ``racbot.wire``
 (the module under test is not trusted to judge itself).
 
 - :class:`Fleet` starts ``racbot field`` on a free ``tcp/127.0.0.1`` port and one

@@ -32,8 +32,8 @@ from typing import Generic, TypeVar
 import numpy as np
 import zenoh
 
-from racbot.client import wire
-from racbot.client.net import NetConfig, command_publisher, open_session, stream_publisher
+from racbot.wire import codec as wire
+from racbot.wire.net import NetConfig, command_publisher, open_session, stream_publisher
 
 TEAM, RID = "blue", 0
 POSE = (0.5, -0.3, 0.2)
@@ -44,7 +44,7 @@ Items = list[tuple[float, T]]
 
 ECHO = """
 import sys, threading
-from racbot.client.net import NetConfig, open_session, command_publisher
+from racbot.wire.net import NetConfig, open_session, command_publisher
 s = open_session(NetConfig(connect=(sys.argv[1],)))
 pub = command_publisher(s, sys.argv[3])
 sub = s.declare_subscriber(sys.argv[2], lambda sample: pub.put(sample.payload.to_bytes()))

@@ -17,10 +17,10 @@ import time
 
 import numpy as np
 
-from racbot.server.commands import SetVelocity, VisionPose
+from racbot.wire.commands import SetVelocity
+from racbot.server.geometry import Pose, VisionPose
 from racbot.server.config import default_config
 from racbot.server.estimator import PoseEstimator
-from racbot.server.geometry import Pose
 from racbot.sim.lockstep import Lockstep
 
 

@@ -30,8 +30,8 @@ import tempfile
 import threading
 import time
 
-from racbot.client import wire
-from racbot.client.net import NetConfig, open_session, stream_publisher
+from racbot.wire import codec as wire
+from racbot.wire.net import NetConfig, open_session, stream_publisher
 
 CHROMIUM = "/usr/bin/chromium"
 BARE_SUBSCRIBER = """

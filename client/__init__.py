@@ -1,4 +1,4 @@
-"""RACBOT-RT client side: the library strategy software uses, the wire contract, the CLI.
+"""RACBOT-RT client side: the library strategy software uses, the CLI, the viewer.
 
 ::
 
@@ -8,12 +8,12 @@
         robot = field.robot("blue", 0)
         print(robot.set_position(0.5, 0.0, h=0.0, wait=True))
 
-``racbot.client.wire`` is the wire contract (keys, messages, codec) that the
-robot server, the simulated field and the viewer share; ``protocol.md``
-documents it for clients in other languages.
+It stands on the wire contract, :mod:`racbot.wire` (keys, messages, codec),
+which the robot server, the simulated field and the viewer share too;
+``protocol.md`` documents it for clients in other languages.
 """
 
-from racbot.client.api import ConfigError, Field, Outcome, Robot, RobotRef, Team
-from racbot.client.net import NetConfig
+from racbot.client.api import ConfigRefused, Field, Outcome, Robot, RobotRef, Team
+from racbot.wire.net import NetConfig
 
-__all__ = ["ConfigError", "Field", "NetConfig", "Outcome", "Robot", "RobotRef", "Team"]
+__all__ = ["ConfigRefused", "Field", "NetConfig", "Outcome", "Robot", "RobotRef", "Team"]

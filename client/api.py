@@ -15,7 +15,7 @@ A :class:`Field` is one Zenoh session on a field's network.  Every command
 carries a ``seq`` from a per-Field counter (random 31-bit start) and waits for
 the robot's ``accepted``/``rejected`` event echoing it (``answer_timeout``,
 2 s by default); ``set_position(wait=True)`` then also waits for ``arrived``.
-Payloads are built and parsed by :mod:`racbot.client.wire` only.
+Payloads are built and parsed by :mod:`racbot.wire.codec` only.
 
 Threads.  Zenoh delivers states, events and liveliness changes on its own
 threads (one per subscription); the callbacks given to ``on_state``,
@@ -44,12 +44,12 @@ from typing import Any, Callable
 
 import zenoh
 
-from racbot.client import wire
-from racbot.client.net import DEFAULT_ENDPOINT, NetConfig, command_publisher, open_session
+from racbot.wire import codec as wire
+from racbot.wire.net import DEFAULT_ENDPOINT, NetConfig, command_publisher, open_session
 from racbot.client.robot import Robot
-from racbot.client.values import ConfigError, Outcome, RobotRef, check_timeout, log
+from racbot.client.values import ConfigRefused, Outcome, RobotRef, check_timeout, log
 
-__all__ = ["ConfigError", "Field", "Outcome", "Robot", "RobotRef", "Team"]
+__all__ = ["ConfigRefused", "Field", "Outcome", "Robot", "RobotRef", "Team"]
 
 ANSWER_TIMEOUT_S = 2.0
 LIVELINESS_TIMEOUT_S = 1.0

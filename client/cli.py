@@ -85,7 +85,7 @@ def _router(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from racbot.client.net import net_from_args, open_session
+    from racbot.wire.net import net_from_args, open_session
     net = net_from_args(args, listen_default=True, mode="router")
     session = open_session(net)
     stop = threading.Event()
@@ -107,7 +107,7 @@ def _version() -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from racbot.client.net import add_net_args
+    from racbot.wire.net import add_net_args
     from racbot.server.node import add_robot_args
     from racbot.client.demo import add_demo_args
     from racbot.client.send import add_send_args

@@ -16,7 +16,7 @@ import sys
 import threading
 from typing import Sequence
 
-from racbot.client.net import DEFAULT_ENDPOINT
+from racbot.wire.net import DEFAULT_ENDPOINT
 
 _READY_TIMEOUT_S = 30.0
 

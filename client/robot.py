@@ -22,8 +22,8 @@ from typing import TYPE_CHECKING, Any, Callable, Mapping
 
 import zenoh
 
-from racbot.client import wire
-from racbot.client.values import ConfigError, Outcome, RobotRef, check_finite, check_timeout, log, safe_call
+from racbot.wire import codec as wire
+from racbot.client.values import ConfigRefused, Outcome, RobotRef, check_finite, check_timeout, log, safe_call
 
 if TYPE_CHECKING:
     from racbot.client.api import Field
@@ -389,13 +389,13 @@ class Robot:
         return None
 
     def get_config(self, timeout: float = CONFIG_TIMEOUT_S) -> dict[str, Any]:
-        """The running config as flat ``{"section.key": value}``; TimeoutError, or ConfigError when refused."""
+        """The running config as flat ``{"section.key": value}``; TimeoutError, or ConfigRefused when refused."""
         answer = self._query_config(None, timeout)
         if answer is None:
             raise TimeoutError(f"no config reply from {self.ref} within {timeout:.1f} s")
         ok, config, reason = answer
         if not ok:
-            raise ConfigError(reason)
+            raise ConfigRefused(reason)
         return config
 
     def set_config(self, changes: Mapping[str, float | int | bool], timeout: float = CONFIG_TIMEOUT_S) -> Outcome:

@@ -15,9 +15,9 @@ import sys
 import time
 from typing import Any, Callable
 
-from racbot.client import wire
-from racbot.client.api import ANSWER_TIMEOUT_S, ConfigError, Field, Outcome, Robot, RobotRef
-from racbot.client.net import add_net_args, net_from_args
+from racbot.wire import codec as wire
+from racbot.client.api import ANSWER_TIMEOUT_S, ConfigRefused, Field, Outcome, Robot, RobotRef
+from racbot.wire.net import add_net_args, net_from_args
 
 ROBOT_NAMES = tuple(f"{team}/{rid}" for team in wire.TEAMS for rid in range(wire.MAX_ROBOT_ID + 1))
 DEFAULT_DRIVE_S = 1.0
@@ -324,7 +324,7 @@ def _config(field: Field, args: argparse.Namespace) -> int:
         reply: dict[str, Any] = {"ok": outcome.accepted, "reason": outcome.reason}
         if outcome.accepted:
             reply["config"] = _jsonable(robot.get_config(args.timeout))
-    except (TimeoutError, ConfigError) as exc:
+    except (TimeoutError, ConfigRefused) as exc:
         print(exc, file=sys.stderr)
         return EXIT_FAILED
     print(json.dumps(reply, sort_keys=True), flush=True)

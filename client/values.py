@@ -1,7 +1,7 @@
 """The values the client library hands out, and the checks of its arguments.
 
 :class:`RobotRef` names a robot, :class:`Outcome` says what became of a
-command, :class:`ConfigError` is a refused config read.  ``check_finite`` and
+command, :class:`ConfigRefused` is a refused config read.  ``check_finite`` and
 ``check_timeout`` reject bad arguments before anything is sent;
 ``safe_call`` runs a user's callback on a Zenoh thread without letting it raise.
 """
@@ -13,12 +13,12 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable, NamedTuple
 
-from racbot.client import wire
+from racbot.wire import codec as wire
 
 log = logging.getLogger("racbot.client")
 
 
-class ConfigError(RuntimeError):
+class ConfigRefused(RuntimeError):
     """The robot answered a config get with ``ok = False``; ``reason`` says why."""
 
     def __init__(self, reason: str) -> None:

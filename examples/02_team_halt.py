@@ -10,7 +10,7 @@ import queue
 import sys
 import time
 
-from racbot.client import wire
+from racbot.wire import codec as wire
 from racbot.client.api import Field, RobotRef
 
 ANSWER_S = 2.0

@@ -6,7 +6,7 @@ encoder counts.  Inputs per tick: the time ``now_s`` (monotonic seconds), the
 absolute encoder counts ``(left, right)``, the vision poses and the commands
 received since the last tick; between ticks ``fault``, ``recover`` and
 ``reconfigure``.  Outputs: wheel torques (N·m) or ``brake`` (hold the
-wheels), a :class:`Snapshot` of the state and the :class:`Event` list
+wheels), a :class:`Snapshot` of the state and the :class:`ControllerEvent` list
 (accepted, rejected, arrived, halted, timeout, fault).
 
 The command modes are a table, ``TRANSITIONS[(mode, command)] -> mode``; a
@@ -43,10 +43,10 @@ from typing import Iterable, NamedTuple
 
 from racbot.server.adaptive import AdaptiveChannel, ChannelParams
 from racbot.server.allocation import wheel_torques
-from racbot.server.commands import Command, Halt, SetPosition, SetVelocity, VisionPose
+from racbot.wire.commands import Command, Halt, SetPosition, SetVelocity
+from racbot.server.geometry import Pose, VisionPose, pose_error, wrap_angle
 from racbot.server.config import ControllerConfig
 from racbot.server.estimator import EstimatorStats, PoseEstimator
-from racbot.server.geometry import Pose, pose_error, wrap_angle
 from racbot.server.kinematic import OutputLimiter, TerminalRegulator, kanayama
 from racbot.server.planner import Planner, Reference
 
@@ -110,7 +110,7 @@ _HALTED_REASON = "robot stopped and holds its pose"
 
 
 @dataclass(frozen=True, slots=True)
-class Event:
+class ControllerEvent:
     t_s: float
     kind: str
     seq: int | None
@@ -153,7 +153,7 @@ class TickResult(NamedTuple):
     torque_left_nm: float
     torque_right_nm: float
     snapshot: Snapshot
-    events: tuple[Event, ...]
+    events: tuple[ControllerEvent, ...]
     brake: bool = False  # the drive must hold the wheels still (in fault; the torques are 0 then)
 
 
@@ -241,7 +241,7 @@ class Controller:
 
     # -- between ticks ----------------------------------------------------------
 
-    def fault(self, now_s: float, reason: str) -> Event | None:
+    def fault(self, now_s: float, reason: str) -> ControllerEvent | None:
         """Enter ``fault`` for a cause found outside the tick (a tick raised, the drive went quiet).
 
         The running command is dropped; from the next tick the torques are 0
@@ -253,9 +253,9 @@ class Controller:
         if self.mode is _FAULT:
             return None
         self._enter_fault(str(reason))
-        return Event(now_s, "fault", None, self._fault_reason or "")
+        return ControllerEvent(now_s, "fault", None, self._fault_reason or "")
 
-    def recover(self, now_s: float, reason: str) -> Event | None:
+    def recover(self, now_s: float, reason: str) -> ControllerEvent | None:
         """The cause of a fault went away (the drive answers again): leave ``fault`` for ``halted``.
 
         The robot holds its current estimate without moving; the encoder
@@ -272,7 +272,7 @@ class Controller:
         if self.estimator.initialized:
             self.planner.hold(now_s, self.estimator.pose)
             self._held = True
-        return Event(now_s, "halted", None, str(reason))
+        return ControllerEvent(now_s, "halted", None, str(reason))
 
     def _enter_fault(self, reason: str) -> None:
         self.mode = _FAULT
@@ -320,7 +320,7 @@ class Controller:
             return f"speed {command.v:.3f} m/s exceeds the robot's limit {lim.v_max_mps:.3f} m/s"
         return None
 
-    def _answer(self, now_s: float, commands: Iterable[Command], events: list[Event]) -> Command | None:
+    def _answer(self, now_s: float, commands: Iterable[Command], events: list[ControllerEvent]) -> Command | None:
         """Accept or reject each command in order (mode transitions and events as if applied
         one by one); return the last one accepted, the only one that needs planning: an
         earlier one would be replaced before the reference is ever sampled."""
@@ -328,7 +328,7 @@ class Controller:
         for command in commands:
             reason = self._refuse(command)
             if reason is not None:
-                events.append(Event(now_s, "rejected", command.seq, reason))
+                events.append(ControllerEvent(now_s, "rejected", command.seq, reason))
                 continue
             name = COMMAND_NAMES[type(command)]
             self.mode = TRANSITIONS[(self._mode_for_commands(), name)]
@@ -342,7 +342,7 @@ class Controller:
             else:
                 self._timed_out = False
                 text = "halt"
-            events.append(Event(now_s, "accepted", command.seq, text))
+            events.append(ControllerEvent(now_s, "accepted", command.seq, text))
             last = command
         return last
 
@@ -420,7 +420,7 @@ class Controller:
         dt = self._dt_min if gap < self._dt_min else (self._dt_max if gap > self._dt_max else gap)
         step = 0.0 if gap < 0.0 else (self._dt_max if gap > self._dt_max else gap)  # for the rate limits
         self._last_t = now_s
-        events: list[Event] = []
+        events: list[ControllerEvent] = []
 
         # Odometry and the wheel-speed estimate from the encoder window.
         left, right = encoder_counts
@@ -444,7 +444,7 @@ class Controller:
                 d_left = d_right = 0.0
                 if self.mode is not _FAULT:
                     self._enter_fault(f"encoder jump of {jump:.3f} m in one tick")
-                    events.append(Event(now_s, "fault", None, self._fault_reason or ""))
+                    events.append(ControllerEvent(now_s, "fault", None, self._fault_reason or ""))
         if not counts or sample_dt > 0.0:  # a repeated sample adds nothing to the window
             counts.append((t_enc, left, right))
         self.estimator.predict(now_s, d_left, d_right)
@@ -475,14 +475,14 @@ class Controller:
                 if self.mode is _HALTED and isinstance(command, Halt):
                     # Every accepted halt is followed by a ``halted`` with its seq, even when
                     # there was nothing left to brake.
-                    events.append(Event(now_s, "halted", command.seq, "already halted: holding its pose"))
+                    events.append(ControllerEvent(now_s, "halted", command.seq, "already halted: holding its pose"))
 
         mode = self.mode
         if mode is _VELOCITY and self._velocity_expires_s is not None and now_s >= self._velocity_expires_s:
             self.mode = mode = _HALTING
             self._timed_out = True
             self._brake(now_s, pose, v_meas, w_meas, _HALTED_REASON)
-            events.append(Event(now_s, "timeout", self._active_seq, "setVelocity not renewed within its ttl: braking"))
+            events.append(ControllerEvent(now_s, "timeout", self._active_seq, "setVelocity not renewed within its ttl: braking"))
         if self._anchor_pending and len(counts) > 1 and counts[0][0] >= self._anchor_after_s:
             self._anchor_pending = False
             self._brake(now_s, pose, v_meas, w_meas, self._halt_reason)
@@ -508,7 +508,7 @@ class Controller:
             ref = self.planner.sample(now_s)
         if mode is _HALTING and not self._anchor_pending and self.planner.finished(now_s):
             self.mode = _HALTED
-            events.append(Event(now_s, "halted", self._active_seq, self._halt_reason))
+            events.append(ControllerEvent(now_s, "halted", self._active_seq, self._halt_reason))
             self._halt_reason = _HALTED_REASON
 
         if ref is None or self.mode in _INACTIVE:
@@ -531,7 +531,7 @@ class Controller:
                 self._settled_since_s = now_s
             elif now_s - self._settled_since_s >= _ARRIVAL_DWELL_S:
                 self._arrived = True
-                events.append(Event(now_s, "arrived", self._active_seq, "within tolerance of the target and settled"))
+                events.append(ControllerEvent(now_s, "arrived", self._active_seq, "within tolerance of the target and settled"))
 
         # Limits on the output, whatever the reference does: the active speed limit (or the
         # reference's own speed while it brakes from above it), the field boundary, the rates.
@@ -611,7 +611,7 @@ class Controller:
         return not self._heading_given or abs(wrap_angle(target.h - pose.h)) <= tol.heading_rad
 
     def _idle_result(self, now_s: float, pose: Pose, ref: Reference | None, v: float, w: float,
-                     events: list[Event]) -> TickResult:
+                     events: list[ControllerEvent]) -> TickResult:
         self._rest_output()  # the output is 0 here; control resumes from that
         if ref is None:
             ref = Reference(pose.x, pose.y, pose.h, 0.0, 0.0, 0.0, 0.0)

@@ -52,9 +52,8 @@ from itertools import islice
 
 import numpy as np
 
-from racbot.server.commands import VisionPose
+from racbot.server.geometry import Pose, StateIndex, VisionPose, wrap_angle
 from racbot.server.config import EstimatorParams, RobotParams
-from racbot.server.geometry import Pose, StateIndex, wrap_angle
 
 # A filter state as plain floats, for speed at 500 Hz:
 # (x, y, h, P_xx, P_xy, P_xh, P_yy, P_yh, P_hh).

@@ -1,4 +1,4 @@
-"""Planar geometry shared by every block: poses, the angle wrap, named indices.
+"""Planar geometry shared by every block: poses, the angle wrap, named indices, vision poses.
 
 Frame: the field frame has its origin at the field centre, +x towards the
 yellow goal, heading ``h`` counter-clockwise from +x, wrapped to (-π, π].
@@ -8,6 +8,7 @@ Units: metres and radians.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from enum import IntEnum
 from typing import NamedTuple
 
@@ -61,3 +62,19 @@ def pose_error(robot: Pose, target: Pose) -> Pose:
     c = math.cos(robot.h)
     s = math.sin(robot.h)
     return Pose(c * dx + s * dy, -s * dx + c * dy, wrap_angle(target.h - robot.h))
+
+
+@dataclass(frozen=True, slots=True)
+class VisionPose:
+    """One vision detection of this robot: its pose at ``t_capture_s`` (the controller's clock)."""
+
+    t_capture_s: float
+    x: float
+    y: float
+    h: float
+
+    def __post_init__(self) -> None:
+        for name in ("t_capture_s", "x", "y", "h"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"VisionPose: {name} must be a finite number, got {value!r}")

@@ -41,12 +41,14 @@ from typing import Any, Callable
 
 import zenoh
 
-from racbot.client import wire
-from racbot.client.net import NetConfig, add_net_args, event_publisher, net_from_args, open_session, stream_publisher
-from racbot.server.commands import Command, Halt, VisionPose
+from racbot.wire import codec as wire
+from racbot.wire.net import NetConfig, add_net_args, event_publisher, net_from_args, open_session, stream_publisher
+from racbot.wire.commands import Command, Halt
+from racbot.server.geometry import VisionPose
 from racbot.server.config import ConfigError, ControllerConfig, default_config, flatten, load_config, with_changes
-from racbot.server.controller import COMMAND_NAMES, Controller, Event, Mode, Snapshot, TickResult
-from racbot.server.drive import Drive, FieldDrive
+from racbot.server.controller import COMMAND_NAMES, Controller, ControllerEvent, Mode, Snapshot, TickResult
+from racbot.server.drive import Drive
+from racbot.server.field_drive import FieldDrive
 from racbot.server.loop import RealTimeLoop
 from racbot.server.timebase import RemoteClock
 
@@ -285,7 +287,7 @@ class RobotNode:
                 self._answer(now_s, "rejected", exc.seq, exc.reason, name if name in wire.COMMANDS else None)
         return commands
 
-    def _emit_own(self, event: Event) -> None:
+    def _emit_own(self, event: ControllerEvent) -> None:
         """A controller event that answers no command (arrived, halted, timeout, fault)."""
         self._emit(wire.Event(event.t_s + self._wall_offset_s, event.kind, event.seq, event.reason, None))
 
@@ -539,7 +541,7 @@ def main(args: argparse.Namespace) -> int:
     factory = None
     if args.drive == "sim":
         from racbot.server.geometry import Pose
-        from racbot.sim.drive import SimDrive
+        from racbot.sim.field import SimDrive
         start = Pose(*args.start)
         t0 = time.monotonic()
         factory = lambda s, k: SimDrive(config.robot, start, t0, seed=args.seed)  # noqa: E731

@@ -8,8 +8,8 @@ Inputs: ``step(now_s, true_poses)`` every physics step with the ground-truth
 pose of every robot, keyed by any hashable (e.g. ``("blue", 0)``);
 ``occlude(key, t_start_s, t_end_s)`` to hide one robot for a window.
 
-Outputs: ``arrived(now_s)`` pops the ``VisionFrame``s whose arrival time has
-come, in arrival order; ``VisionFrame.pose_of(key)`` gives the
+Outputs: ``arrived(now_s)`` pops the ``CameraFrame``s whose arrival time has
+come, in arrival order; ``CameraFrame.pose_of(key)`` gives the
 ``VisionPose`` the controller consumes.
 
 Model: frames are due at the instants ``t_k = k / rate_hz``,
@@ -40,9 +40,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from racbot.server.commands import VisionPose
+from racbot.server.geometry import Pose, VisionPose, wrap_angle
 from racbot.server.config import ConfigError
-from racbot.server.geometry import Pose, wrap_angle
 
 # Slack when comparing a capture instant with ``now_s``: a runner that
 # accumulates ``now_s += 0.001`` still captures on the step it means.
@@ -87,7 +86,7 @@ class CameraParams:
 
 
 @dataclass(frozen=True, slots=True)
-class Detection:
+class Sighting:
     """One robot seen in one frame.  ``outlier`` is ground truth, for metrics only."""
 
     key: Hashable
@@ -98,14 +97,14 @@ class Detection:
 
 
 @dataclass(frozen=True, slots=True)
-class VisionFrame:
+class CameraFrame:
     """Every detection of one capture.  ``frame`` is the capture index k: drops leave gaps."""
 
     frame: int
     camera: int
     t_capture_s: float
     t_arrival_s: float
-    detections: tuple[Detection, ...]
+    detections: tuple[Sighting, ...]
 
     def pose_of(self, key: Hashable) -> VisionPose | None:
         """The detection of robot ``key`` as the controller's input, or None if unseen."""
@@ -139,7 +138,7 @@ class Camera:
         self._rng = np.random.default_rng(seed)
         self._next_k: int | None = None  # None until the first step
         self._last_now_s = -math.inf
-        self._in_flight: list[tuple[float, int, VisionFrame]] = []
+        self._in_flight: list[tuple[float, int, CameraFrame]] = []
         self._occlusions: dict[Hashable, list[tuple[float, float]]] = {}
         self._captured = self._dropped = self._detections = self._outliers = self._occluded = 0
 
@@ -200,7 +199,7 @@ class Camera:
         if drop_u < p.drop_probability:
             self._dropped += 1
             return
-        detections: list[Detection] = []
+        detections: list[Sighting] = []
         occlusions = self._occlusions
         for (key, pose), nrm, uni in zip(true_poses.items(), normals, uniforms):
             if occlusions and self._is_occluded(key, t_capture_s):
@@ -219,15 +218,15 @@ class Camera:
             else:
                 x = pose.x + p.sigma_m * nrm[0]
                 y = pose.y + p.sigma_m * nrm[1]
-            detections.append(Detection(key, x, y, h, outlier))
+            detections.append(Sighting(key, x, y, h, outlier))
         self._detections += len(detections)
         delay_s = max(0.0, p.latency_s + p.jitter_s * jitter_n)
-        frame = VisionFrame(k, p.camera, t_capture_s, t_capture_s + delay_s, tuple(detections))
+        frame = CameraFrame(k, p.camera, t_capture_s, t_capture_s + delay_s, tuple(detections))
         heapq.heappush(self._in_flight, (frame.t_arrival_s, k, frame))
 
-    def arrived(self, now_s: float) -> list[VisionFrame]:
+    def arrived(self, now_s: float) -> list[CameraFrame]:
         """Pop every frame with ``t_arrival_s <= now_s``, earliest arrival first."""
-        out: list[VisionFrame] = []
+        out: list[CameraFrame] = []
         while self._in_flight and self._in_flight[0][0] <= now_s:
             out.append(heapq.heappop(self._in_flight)[2])
         return out

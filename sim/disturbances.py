@@ -2,7 +2,7 @@
 
 Each disturbance is a frozen value with a time window in simulated seconds;
 a :class:`Script` holds any number of them and answers, for a physics step
-``(t, t + dt]``, the :class:`~racbot.sim.robot.Effects` on the body.
+``(t, t + dt]``, the :class:`~racbot.sim.body.Effects` on the body.
 
 - :class:`BlockedWheel`: a hand or an obstacle holds one wheel (Fig. 3B).
 - :class:`CableDrag`: a constant force pulling towards an anchor point, like
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import Iterable, Literal
 
 from racbot.server.geometry import Pose
-from racbot.sim.robot import NO_EFFECTS, Effects
+from racbot.sim.body import NO_EFFECTS, Effects
 
 Side = Literal["left", "right"]
 

@@ -23,13 +23,18 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Iterable, Mapping
+from typing import TYPE_CHECKING
 
-from racbot.client import wire
 from racbot.server.config import FieldParams, RobotParams, default_config
-from racbot.server.geometry import Pose
-from racbot.sim.camera import Camera, CameraParams, VisionFrame
+from racbot.server.drive import EncoderReading
+from racbot.server.geometry import Pose, VisionPose
+from racbot.sim.body import RobotBody
+from racbot.sim.camera import Camera, CameraFrame, CameraParams
 from racbot.sim.disturbances import BlockedWheel, CableDrag, Push, Script, WheelSlip
-from racbot.sim.robot import RobotBody
+from racbot.wire import keys
+
+if TYPE_CHECKING:  # the simulator needs no codec: it reads a decoded Disturb's fields
+    from racbot.wire.codec import Disturb
 
 RobotKey = tuple[str, int]
 
@@ -50,15 +55,15 @@ def parse_robots(spec: str) -> list[RobotKey]:
         team, sep, ids = (part.strip() for part in item.partition(":"))
         if not sep or not ids:
             raise ValueError(f"robots: {item!r} is not TEAM:ID or TEAM:FIRST-LAST (e.g. 'blue:0-2')")
-        if team not in wire.TEAMS:
-            raise ValueError(f"robots: unknown team {team!r} in {item!r} (teams: {', '.join(wire.TEAMS)})")
+        if team not in keys.TEAMS:
+            raise ValueError(f"robots: unknown team {team!r} in {item!r} (teams: {', '.join(keys.TEAMS)})")
         first, dash, last = (part.strip() for part in ids.partition("-"))
         if not first.isdigit() or (dash and not last.isdigit()):
             raise ValueError(f"robots: bad id or range {ids!r} in {item!r} (expected N or N-M)")
         lo, hi = int(first), int(last) if dash else int(first)
         for rid in (lo, hi):
-            if rid > wire.MAX_ROBOT_ID:
-                raise ValueError(f"robots: id {rid} in {item!r} is outside 0-{wire.MAX_ROBOT_ID}")
+            if rid > keys.MAX_ROBOT_ID:
+                raise ValueError(f"robots: id {rid} in {item!r} is outside 0-{keys.MAX_ROBOT_ID}")
         if hi < lo:
             raise ValueError(f"robots: range {ids!r} in {item!r} runs backwards")
         for rid in range(lo, hi + 1):
@@ -101,7 +106,7 @@ class FieldSim:
         if len(set(self.keys)) != len(self.keys):
             raise ValueError("FieldSim: a robot is listed twice")
         for team, rid in self.keys:
-            wire.check_robot(team, rid)
+            keys.check_robot(team, rid)
         if not (physics_rate_hz > 0 and max_catch_up_s > 0):
             raise ValueError("FieldSim: physics_rate_hz and max_catch_up_s must be > 0")
         start = formation(self.keys) if poses is None else dict(poses)
@@ -207,13 +212,13 @@ class FieldSim:
             if self.scripts[key].items:
                 self._prune(key)
 
-    def arrived_frames(self, now_s: float) -> list[VisionFrame]:
+    def arrived_frames(self, now_s: float) -> list[CameraFrame]:
         """Every camera frame that has arrived by ``now_s``; detections keyed ``(team, id)``."""
         return [dataclasses.replace(f, detections=tuple(dataclasses.replace(d, key=d.key[:2])
                                                         for d in f.detections))
                 for f in self.camera.arrived(now_s)]
 
-    def disturb(self, msg: wire.Disturb, now_s: float) -> None:
+    def disturb(self, msg: Disturb, now_s: float) -> None:
         """Start ``msg`` on its robot at ``now_s`` (or at the physics time, if that is later)."""
         key = (msg.team, msg.id)
         self._body(key)
@@ -238,7 +243,7 @@ class FieldSim:
             self.scripts[key] = Script()
             self._epoch[key] += 1
             self._hides[key].clear()
-        else:  # pragma: no cover - wire.Disturb.decode admits only the kinds above
+        else:  # pragma: no cover - Disturb.decode admits only the kinds above
             raise ValueError(f"unknown disturbance {msg.kind!r}")
 
     def _prune(self, key: RobotKey) -> None:
@@ -248,3 +253,49 @@ class FieldSim:
         live = [d for d in items if (d.t_s if isinstance(d, Push) else d.t_end_s) > now]
         if len(live) != len(items):
             self.scripts[key] = Script(live)
+
+
+# --- one robot's field, as its drive ---------------------------------------------------
+
+class SimDrive:
+    """A one-robot :class:`FieldSim` behind the drive interface (:mod:`racbot.server.drive`).
+
+    ``racbot robot --drive sim`` runs a self-contained robot with it: each
+    ``read(now)`` advances the field to ``now`` (the caller's clock; field
+    time 0 at ``t0_s``; catching up as the field does, the camera restarted
+    after a skip), ``vision(now)`` hands over the frames of this robot that
+    have arrived, and ``write(..., brake=True)`` holds the wheels still.
+    """
+
+    KEY: RobotKey = ("blue", 0)  # the robot's name on its private field
+
+    def __init__(self, robot: RobotParams, start: Pose, t0_s: float, camera: CameraParams | None = None,
+                 seed: int = 0, physics_rate_hz: float = 1000.0, max_catch_up_s: float = 0.05) -> None:
+        self.field = FieldSim([self.KEY], {self.KEY: start}, robot_params=robot, camera_params=camera, seed=seed,
+                              physics_rate_hz=physics_rate_hz, max_catch_up_s=max_catch_up_s)
+        self.body = self.field.bodies[self.KEY]
+        self._t0 = t0_s
+        self.last_data_s: float | None = None
+
+    def read(self, now_s: float) -> EncoderReading:
+        self.field.advance(now_s - self._t0)
+        left, right = self.field.encoder(self.KEY)
+        self.last_data_s = now_s
+        return EncoderReading(self._t0 + self.field.now_s, left, right)
+
+    def write(self, now_s: float, torque_left_nm: float, torque_right_nm: float, brake: bool = False) -> None:
+        if brake:
+            self.field.brake(self.KEY)
+        else:
+            self.field.set_torque(self.KEY, torque_left_nm, torque_right_nm)
+
+    def vision(self, now_s: float) -> list[VisionPose]:
+        out = []
+        for frame in self.field.arrived_frames(now_s - self._t0):
+            meas = frame.pose_of(self.KEY)
+            if meas is not None:
+                out.append(VisionPose(meas.t_capture_s + self._t0, meas.x, meas.y, meas.h))
+        return out
+
+    def close(self) -> None:
+        pass

@@ -31,8 +31,8 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
-from racbot.client import wire
-from racbot.client.net import NetConfig, add_net_args, net_from_args, open_session, stream_publisher
+from racbot.wire import codec as wire
+from racbot.wire.net import NetConfig, add_net_args, net_from_args, open_session, stream_publisher
 from racbot.server.config import RobotParams
 from racbot.server.geometry import Pose
 from racbot.sim.camera import CameraParams

@@ -1,8 +1,9 @@
 """Lockstep runner: one controller against one simulated robot, on simulated time.
 
-Each physics step (1 kHz by default) the camera sees the true pose; every
-``physics_rate_hz / control_rate_hz`` steps the controller ticks with the
-encoder counts, the vision frames that have *arrived* by then and the
+The robot lives on a one-robot :class:`~racbot.sim.field.FieldSim` (the same
+physics and camera stepping as ``racbot field``): every ``physics_rate_hz /
+control_rate_hz`` physics steps (1 kHz by default) the controller ticks with
+the encoder counts, the vision frames that have *arrived* by then and the
 commands due, and its torques drive the body until the next tick.  Nothing
 waits on a wall clock: a run goes as fast as the CPU allows and is
 deterministic for a seed.
@@ -21,13 +22,14 @@ from typing import Callable
 
 import numpy as np
 
-from racbot.server.commands import Command
+from racbot.wire.commands import Command
 from racbot.server.config import ControllerConfig, RobotParams
-from racbot.server.controller import Controller, Event, Mode, Snapshot
+from racbot.server.controller import Controller, ControllerEvent, Mode, Snapshot
 from racbot.server.geometry import Pose
+from racbot.sim.body import BodyState, RobotBody
 from racbot.sim.camera import Camera, CameraParams
 from racbot.sim.disturbances import Script
-from racbot.sim.robot import NO_EFFECTS, BodyState, RobotBody
+from racbot.sim.field import FieldSim
 
 ROBOT_KEY = ("blue", 0)
 
@@ -49,7 +51,7 @@ class Trace:
     columns: dict[str, np.ndarray]
     modes: list[str]
     vision: np.ndarray  # rows: t_capture, x, y, h, outlier(0/1)
-    events: list[Event]
+    events: list[ControllerEvent]
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.columns[name]
@@ -57,7 +59,7 @@ class Trace:
     def index_at(self, t_s: float) -> int:
         return int(min(np.searchsorted(self.columns["t"], t_s), len(self.columns["t"]) - 1))
 
-    def events_of(self, kind: str) -> list[Event]:
+    def events_of(self, kind: str) -> list[ControllerEvent]:
         return [e for e in self.events if e.kind == kind]
 
 
@@ -80,12 +82,21 @@ class Lockstep:
         if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
             raise ValueError("physics_rate_hz must be a whole multiple of the control rate")
         self._steps_per_tick = int(round(ratio))
-        self.body = RobotBody.at(self.true_robot or self.config.robot, self.initial_pose,
-                                 odometry_noise_m2pm=self.odometry_noise_m2pm, seed=self.seed + 1)
-        self.camera = Camera(self.camera_params, seed=self.seed)
+        self.field = FieldSim([ROBOT_KEY], {ROBOT_KEY: self.initial_pose},
+                              robot_params=self.true_robot or self.config.robot, camera_params=self.camera_params,
+                              scripts={ROBOT_KEY: self.script}, seed=self.seed, physics_rate_hz=self.physics_rate_hz,
+                              max_catch_up_s=1.0, odometry_noise_m2pm=self.odometry_noise_m2pm,
+                              field=self.config.field)
         self.controller = Controller(self.config, initial_pose=self.initial_pose if self.known_start else None)
         self._commands: list[tuple[float, Command]] = []
-        self._step = 0
+
+    @property
+    def body(self) -> RobotBody:
+        return self.field.bodies[ROBOT_KEY]
+
+    @property
+    def camera(self) -> Camera:
+        return self.field.camera
 
     def schedule(self, t_s: float, command: Command) -> None:
         """Deliver ``command`` at the first control tick at or after ``t_s``."""
@@ -94,59 +105,50 @@ class Lockstep:
 
     @property
     def now_s(self) -> float:
-        return self._step / self.physics_rate_hz
+        return self.field.now_s
 
     def run(self, duration_s: float, on_tick: Callable[[Snapshot], None] | None = None,
             progress: Callable[[float], None] | None = None) -> Trace:
         """Run for ``duration_s`` of simulated time and return the trace."""
         dt = 1.0 / self.physics_rate_hz
-        n_steps = int(round(duration_s * self.physics_rate_hz))
         rows = array("d")  # the trace, row after row of len(_TRACE_COLUMNS) floats
         modes: list[str] = []
         vision_rows: list[tuple[float, float, float, float, float]] = []
-        events: list[Event] = []
-        torques = (0.0, 0.0)
-        body, camera, controller = self.body, self.camera, self.controller
-        effects_at, steps_per_tick = self.script.effects, self._steps_per_tick
+        events: list[ControllerEvent] = []
+        sim, controller, commands, spt = self.field, self.controller, self._commands, self._steps_per_tick
+        body = sim.bodies[ROBOT_KEY]
         next_progress = 0.0
-        scripted = bool(self.script.items)
-        next_capture = camera.next_capture_s
-        commands = self._commands
-        step, end = self._step, self._step + n_steps
-        try:
-            while step < end:
-                t = step * dt
-                if t >= next_capture:
-                    camera.step(t, {ROBOT_KEY: body.pose})
-                    next_capture = camera.next_capture_s
-                if step % steps_per_tick == 0:
-                    vision = []
-                    for frame in camera.arrived(t):
-                        for det in frame.detections:
-                            if det.key == ROBOT_KEY:
-                                vision.append(frame.pose_of(ROBOT_KEY))
-                                vision_rows.append((frame.t_capture_s, det.x, det.y, det.h, float(det.outlier)))
-                    due = []
-                    while commands and commands[0][0] <= t + 1e-12:
-                        due.append(commands.pop(0)[1])
-                    result = controller.tick(t, body.encoder_counts, vision, due)
-                    # A fault asks the motor drivers to hold the wheels (TickResult.brake).
-                    torques = None if result.brake else (result.torque_left_nm, result.torque_right_nm)
-                    if result.events:
-                        events.extend(result.events)
-                    snap = result.snapshot
-                    rows.extend(_row(t, body.state, snap))
-                    modes.append(_MODE_NAMES[snap.mode])
-                    if on_tick is not None:
-                        on_tick(snap)
-                    if progress is not None and t >= next_progress:
-                        progress(t)
-                        next_progress = t + 1.0
-                applied = body.holding_torques() if torques is None else torques
-                body.step(dt, applied, effects_at(t, dt, body.pose) if scripted else NO_EFFECTS)
-                step += 1
-        finally:
-            self._step = step
+        start = round(sim.now_s / dt)
+        end = start + int(round(duration_s * self.physics_rate_hz))
+        for step in range(-(-start // spt) * spt, end, spt):  # every tick in [start, end)
+            t = step * dt
+            sim.advance(t)
+            vision = []
+            for frame in sim.arrived_frames(t):
+                for det in frame.detections:
+                    if det.key == ROBOT_KEY:
+                        vision.append(frame.pose_of(ROBOT_KEY))
+                        vision_rows.append((frame.t_capture_s, det.x, det.y, det.h, float(det.outlier)))
+            due = []
+            while commands and commands[0][0] <= t + 1e-12:
+                due.append(commands.pop(0)[1])
+            result = controller.tick(t, sim.encoder(ROBOT_KEY), vision, due)
+            # A fault asks the motor drivers to hold the wheels (TickResult.brake).
+            if result.brake:
+                sim.brake(ROBOT_KEY)
+            else:
+                sim.set_torque(ROBOT_KEY, result.torque_left_nm, result.torque_right_nm)
+            if result.events:
+                events.extend(result.events)
+            snap = result.snapshot
+            rows.extend(_row(t, body.state, snap))
+            modes.append(_MODE_NAMES[snap.mode])
+            if on_tick is not None:
+                on_tick(snap)
+            if progress is not None and t >= next_progress:
+                progress(t)
+                next_progress = t + 1.0
+        sim.advance(end * dt)
         table = np.ascontiguousarray(np.frombuffer(rows, dtype=float).reshape(-1, len(_TRACE_COLUMNS)).T)
         columns = dict(zip(_TRACE_COLUMNS, table))
         vision = np.array(vision_rows) if vision_rows else np.zeros((0, 5))

@@ -18,14 +18,14 @@ from typing import Callable
 
 import numpy as np
 
-from racbot.server.commands import Halt, SetPosition, SetVelocity
+from racbot.wire.commands import Halt, SetPosition, SetVelocity
 from racbot.server.config import ControllerConfig, default_config
 from racbot.server.estimator import PoseEstimator
 from racbot.server.geometry import Pose, wrap_angle
 from racbot.sim.camera import Camera, CameraParams
 from racbot.sim.disturbances import BlockedWheel, CableDrag, Script
 from racbot.sim.lockstep import ROBOT_KEY, Lockstep, Trace
-from racbot.sim.robot import RobotBody
+from racbot.sim.body import RobotBody
 
 Progress = Callable[[str], None]
 

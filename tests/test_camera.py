@@ -7,9 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from racbot.sim.camera import Camera, CameraParams, VisionFrame
-from racbot.server.commands import VisionPose
-from racbot.server.geometry import Pose, wrap_angle
+from racbot.sim.camera import Camera, CameraParams, CameraFrame
+from racbot.server.geometry import Pose, VisionPose, wrap_angle
 
 PHYSICS_DT_S = 1e-3
 EXACT = CameraParams(
@@ -17,9 +16,9 @@ EXACT = CameraParams(
 )
 
 
-def run(camera: Camera, duration_s: float, poses, dt_s: float = PHYSICS_DT_S) -> list[VisionFrame]:
+def run(camera: Camera, duration_s: float, poses, dt_s: float = PHYSICS_DT_S) -> list[CameraFrame]:
     """Step a camera like the runner does (t = i·dt) and collect every frame that arrives."""
-    frames: list[VisionFrame] = []
+    frames: list[CameraFrame] = []
     steps = round(duration_s / dt_s)
     for i in range(steps + 1):
         now_s = i * dt_s

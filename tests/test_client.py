@@ -24,11 +24,11 @@ from typing import Any, Callable, Iterator
 import pytest
 import zenoh
 
-from racbot.client import wire
+from racbot.wire import codec as wire
 from racbot.client.api import Field, RobotRef
-from racbot.client.net import NetConfig, event_publisher, open_session, stream_publisher
+from racbot.wire.net import NetConfig, event_publisher, open_session, stream_publisher
 from racbot.client.send import add_send_args
-from racbot.server.commands import Halt, SetPosition, SetVelocity
+from racbot.wire.commands import Halt, SetPosition, SetVelocity
 
 V_LIMIT_MPS = 2.0
 NEVER_X = 99.0  # a setPosition the fake accepts but never reaches

@@ -4,10 +4,10 @@ import math
 
 import pytest
 
-from racbot.server.commands import CommandError, Halt, SetPosition, SetVelocity, VisionPose
+from racbot.wire.commands import CommandError, Halt, SetPosition, SetVelocity
+from racbot.server.geometry import Pose, VisionPose
 from racbot.server.config import default_config
 from racbot.server.controller import COMMAND_NAMES, REFUSALS, TRANSITIONS, Controller, Mode
-from racbot.server.geometry import Pose
 
 CFG = default_config()
 DT = 1.0 / CFG.control_rate_hz

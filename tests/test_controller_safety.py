@@ -17,16 +17,16 @@ from typing import Callable
 import numpy as np
 import pytest
 
-from racbot.server.commands import Command, Halt, SetPosition, SetVelocity
+from racbot.wire.commands import Command, Halt, SetPosition, SetVelocity
 from racbot.server.config import (ConfigError, ControllerConfig, SafetyParams, config_from_mapping,
                                   default_config, flatten, with_changes)
-from racbot.server.controller import Controller, Event, Mode, Snapshot
+from racbot.server.controller import Controller, ControllerEvent, Mode, Snapshot
 from racbot.server.geometry import Pose
 from racbot.server.kinematic import OutputLimiter
 from racbot.server.planner import Planner
 from racbot.sim.camera import Camera, CameraParams
 from racbot.sim.disturbances import BlockedWheel, Disturbance, Push, Script
-from racbot.sim.robot import NO_EFFECTS, RobotBody
+from racbot.sim.body import NO_EFFECTS, RobotBody
 
 CFG = default_config()
 LIM = CFG.limits
@@ -55,7 +55,7 @@ class Rig:
     # Recorded at every physics step: t, x, y, h, v, w of the body.
     truth: list[tuple[float, ...]] = field(default_factory=list)
     ticks: list[Snapshot] = field(default_factory=list)
-    events: list[Event] = field(default_factory=list)
+    events: list[ControllerEvent] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.body = RobotBody.at(self.config.robot, self.start, seed=self.seed + 1)
@@ -140,7 +140,7 @@ class Rig:
         tab = self.table()
         return tab[np.searchsorted(tab[:, 0], t_s)]
 
-    def event(self, kind: str) -> Event:
+    def event(self, kind: str) -> ControllerEvent:
         found = [e for e in self.events if e.kind == kind]
         assert found, f"no {kind!r} event in {[(e.kind, e.seq, e.reason) for e in self.events]}"
         return found[0]
@@ -422,7 +422,7 @@ def test_an_encoder_jump_is_dropped_in_every_mode_and_the_estimate_stays_intact(
 # --- 6. faults hold the wheels and say why; recover and halt leave them -----------------------
 
 def test_a_fault_holds_the_wheels_says_why_and_recovery_holds_still_where_the_robot_is():
-    answers: list[Event | None] = []
+    answers: list[ControllerEvent | None] = []
 
     def fault(reason: str) -> Callable[[Rig, float], None]:
         return lambda rig, t: answers.append(rig.ctrl.fault(t, reason))

@@ -26,8 +26,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from racbot.client import wire
-from racbot.server.commands import Halt, SetPosition, SetVelocity
+from racbot.wire import codec as wire
+from racbot.wire.commands import Halt, SetPosition, SetVelocity
 
 # protocol.md's bounds, written out so that a test fails if the code drifts from the document.
 MAX_DEPTH = 8

@@ -14,10 +14,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from racbot.server.commands import VisionPose
+from racbot.server.geometry import Pose, VisionPose, wrap_angle
 from racbot.server.config import EstimatorParams, RobotParams
 from racbot.server.estimator import EstimatorStats, PoseEstimator, VisionOutcome
-from racbot.server.geometry import Pose, wrap_angle
 
 PARAMS = EstimatorParams()
 ROBOT = RobotParams()

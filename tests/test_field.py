@@ -10,8 +10,8 @@ import time
 
 import pytest
 
-from racbot.client import wire
-from racbot.client.net import NetConfig, command_publisher, open_session
+from racbot.wire import codec as wire
+from racbot.wire.net import NetConfig, command_publisher, open_session
 from racbot.server.config import default_config
 from racbot.sim.camera import CameraParams
 from racbot.sim.field import FieldSim, formation, parse_robots

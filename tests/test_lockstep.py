@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 
-from racbot.server.commands import SetPosition, SetVelocity
+from racbot.wire.commands import SetPosition, SetVelocity
 from racbot.server.config import default_config
 from racbot.server.geometry import Pose
 from racbot.sim.camera import CameraParams

@@ -17,12 +17,13 @@ from types import SimpleNamespace
 import pytest
 
 from harness import TIMEOUT_S, free_port
-from racbot.client import Field, wire
-from racbot.client.net import NetConfig, open_session
+from racbot.client import Field
+from racbot.wire import codec as wire
+from racbot.wire.net import NetConfig, open_session
 from racbot.server.config import default_config
 from racbot.server.geometry import Pose
 from racbot.server.node import RobotNode
-from racbot.sim.drive import SimDrive
+from racbot.sim.field import SimDrive
 
 CONFIG = default_config()
 

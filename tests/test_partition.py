@@ -41,7 +41,7 @@ from typing import Any, Callable
 import pytest
 
 from netns import Lab, Namespace, NetnsError
-from racbot.client import wire
+from racbot.wire import codec as wire
 from racbot.server.config import default_config
 
 ROBOT = ("blue", 0)
@@ -70,8 +70,8 @@ PROBE_KEY = "racbot/test/partition/strategy"  # subscribed by the strategy, watc
 
 OBSERVER = """
 import json, sys, threading, time
-from racbot.client import wire
-from racbot.client.net import NetConfig, open_session
+from racbot.wire import codec as wire
+from racbot.wire.net import NetConfig, open_session
 
 team, rid = sys.argv[2], int(sys.argv[3])
 keys = wire.Keys(wire.DEFAULT_PREFIX)

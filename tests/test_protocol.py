@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from racbot.client import wire
-from racbot.server.commands import Halt, SetPosition, SetVelocity
+from racbot.wire import codec as wire
+from racbot.wire.commands import Halt, SetPosition, SetVelocity
 from racbot.server.controller import TRANSITIONS
 
 DOC = (Path(__file__).resolve().parent.parent / "protocol.md").read_text(encoding="utf-8")

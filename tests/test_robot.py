@@ -7,7 +7,7 @@ import pytest
 from racbot.server.config import RobotParams
 from racbot.server.geometry import Pose
 from racbot.sim.disturbances import BlockedWheel, CableDrag, Push, Script, WheelSlip
-from racbot.sim.robot import RobotBody
+from racbot.sim.body import RobotBody
 
 FRICTIONLESS = RobotParams(viscous_linear_nspm=0.0, viscous_angular_nmsprad=0.0, coulomb_force_n=0.0,
                            coulomb_moment_nm=0.0, motor_time_constant_s=0.0)

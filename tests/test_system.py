@@ -2,7 +2,7 @@
 
 - through the client library (``racbot.client.Field``), and
 - through raw Zenoh + msgpack written from protocol.md alone (no import of
-  ``racbot.client.wire``): keys and payloads spelled out as the document does.
+  ``racbot.wire.codec``): keys and payloads spelled out as the document does.
 
 Positions are checked in the field's ground truth (``sim/<team>/<id>/truth``).
 """

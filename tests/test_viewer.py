@@ -23,8 +23,8 @@ import threading
 import pytest
 
 from harness import TIMEOUT_S, Network, Process, free_port
-from racbot.client import wire
-from racbot.client.net import NetConfig, open_session
+from racbot.wire import codec as wire
+from racbot.wire.net import NetConfig, open_session
 
 try:
     from playwright import sync_api

@@ -31,9 +31,9 @@ from typing import Any, Callable
 import viser
 import zenoh
 
-from racbot.client import wire
+from racbot.wire import codec as wire
 from racbot.client.api import Field, RobotRef
-from racbot.client.net import NetConfig, command_publisher, net_from_args, open_session
+from racbot.wire.net import NetConfig, command_publisher, net_from_args, open_session
 from racbot.client.viewer.options import DEFAULT_RENDER_HZ
 from racbot.client.viewer.commands import Commands
 from racbot.client.viewer.model import Telemetry

@@ -25,7 +25,7 @@ from typing import Any, Callable
 
 import viser
 
-from racbot.client import wire
+from racbot.wire import codec as wire
 from racbot.client.api import Field, Outcome, Robot, RobotRef
 from racbot.client.viewer.model import Telemetry
 from racbot.client.viewer.panels import NO_ROBOT, Panels

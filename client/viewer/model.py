@@ -32,7 +32,7 @@ from typing import Callable
 
 import numpy as np
 
-from racbot.client import wire
+from racbot.wire import codec as wire
 from racbot.client.api import RobotRef
 
 WINDOW_S = 10.0  # track and plot history

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from racbot.client.net import add_net_args
+from racbot.wire.net import add_net_args
 
 DEFAULT_RENDER_HZ = 20.0
 

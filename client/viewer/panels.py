@@ -21,7 +21,7 @@ from typing import Sequence
 import numpy as np
 import viser
 
-from racbot.client import wire
+from racbot.wire import codec as wire
 from racbot.client.viewer.model import HISTORY_COLUMNS, Answer, ReplayStatus
 from racbot.client.viewer.scene import COV_MAGNIFICATION
 

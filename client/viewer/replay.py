@@ -29,7 +29,7 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
-from racbot.client import wire
+from racbot.wire import codec as wire
 from racbot.client.api import Outcome, Robot
 from racbot.client.viewer.model import ReplayStatus, Telemetry
 from racbot.sim.scenarios import (FIG3A_DRAG_N, FIG3A_START, FIG3B_BLOCKS, FIG3B_OCCLUSION, FIG3B_START,

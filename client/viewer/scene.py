@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from racbot.client import wire
+from racbot.wire import codec as wire
 
 TEAM_RGB = {"blue": (40, 110, 255), "yellow": (250, 215, 40)}
 TRACK_RGB = {"blue": (120, 170, 255), "yellow": (255, 235, 130)}

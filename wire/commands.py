@@ -1,7 +1,9 @@
-"""The controller's inputs besides time and encoders: motion commands and vision poses.
+"""The motion commands a robot obeys: setPosition, setVelocity, halt.
 
-These are plain, validated values of the sans-I/O core.  The wire codec (a
-later layer) decodes bytes into them; nothing here knows about bytes.
+Plain, validated values, the bottom of the wire contract: the codec
+(:mod:`racbot.wire.codec`) decodes bytes into them and the controller
+(:mod:`racbot.server.controller`) obeys them.  This module imports nothing
+of ours and no codec, so the sans-I/O core can stand on it.
 
 Units: metres, radians, seconds, m/s.  ``None`` means "not given".
 """
@@ -67,16 +69,3 @@ class Halt:
 
 
 Command = SetPosition | SetVelocity | Halt
-
-
-@dataclass(frozen=True, slots=True)
-class VisionPose:
-    """One vision detection of this robot: its pose at ``t_capture_s``."""
-
-    t_capture_s: float
-    x: float
-    y: float
-    h: float
-
-    def __post_init__(self) -> None:
-        _finite(self, t_capture_s=self.t_capture_s, x=self.x, y=self.y, h=self.h)
