@@ -6,11 +6,14 @@ are converted at this edge (vision capture times through the camera's own
 clock, see :mod:`racbot.server.timebase`; the stamps this robot publishes
 from its wall clock), so a wall-clock step changes no ttl and no reference.
 
-Zenoh callbacks never block and never raise: they append raw payloads to
-bounded queues and wake the loop.  Halts have a queue of their own, drained
-first and always woken for, so no flood of other commands can delay or drop
-one; every command is answered (a full queue answers ``rejected`` at once)
-and counted.  The loop decodes, ticks the
+Halts, vision frames and config queries arrive through Zenoh callbacks that
+never block and never raise: they append raw payloads to bounded queues and
+wake the loop.  Halts have a queue of their own, drained first and always
+woken for, so no flood of other commands can delay or drop one.  The robot's
+other commands wait in a Zenoh FIFO channel that the loop empties each tick
+(no Python thread runs per command, so a flood of them does not fight the
+loop for the GIL); every command is answered (beyond ``_INBOX`` waiting in
+one tick, ``rejected`` unread) and counted.  The loop decodes, ticks the
 :class:`~racbot.server.controller.Controller` and hands what it publishes
 (events, states, config replies) to an :class:`Outbox` thread, so a tick
 never waits on the network.
@@ -50,7 +53,11 @@ from racbot.server.drive import Drive, FieldDrive
 from racbot.server.loop import RealTimeLoop
 from racbot.server.timebase import RemoteClock
 
-_INBOX = 256          # setPosition/setVelocity (and unknown commands) waiting for the next tick
+_INBOX = 256          # setPosition/setVelocity (and unknown commands) read per tick; more are rejected unread
+# Commands wait for the loop in a Zenoh FIFO channel this deep.  Full, it would hold
+# up the session's receiving (halts too): 1.6 s of a 10 kHz flood, longer than a
+# stall that already brakes the robot (SAFETY.md 6).
+_COMMAND_CHANNEL = 16384
 _HALT_INBOX = 64      # halts waiting for the next tick: their own queue, drained first
 _VISION_INBOX = 32    # vision frames waiting for the next tick
 _CONFIG_INBOX = 8     # config queries waiting for the loop
@@ -72,18 +79,24 @@ class RobotAlreadyRunning(RuntimeError):
     """Another process already answers as this robot."""
 
 
-class Outbox:
-    """One thread that publishes what the loop hands it, in order, so the loop never blocks.
+_WAKE, _CLOSE = object(), object()  # the outbox's markers
 
-    ``send(fn, *args)`` queues a call (a ``put`` or a query ``reply``).  Only
-    what a later message supersedes may be dropped (``droppable``: states, and
-    answers to setPosition/setVelocity while ``backlog`` calls already wait,
-    counted in ``dropped``); halts' answers, ``halted``, ``fault``,
-    ``timeout``, ``arrived`` and config replies are always queued.
+
+class Outbox:
+    """One thread that publishes what the loop hands it, so the loop never blocks.
+
+    ``send(fn, *args)`` queues a call (a ``put`` or a query ``reply``).  What a
+    later message supersedes is ``droppable`` (states, and answers to
+    setPosition/setVelocity): it is dropped once ``backlog`` calls wait
+    (counted in ``dropped``).  The rest (halts' answers, ``halted``,
+    ``fault``, ``timeout``, ``arrived``, config replies) is always sent, in
+    order, ahead of any droppable call still waiting, so a flood of motion
+    answers never holds up a halt's.
     """
 
     def __init__(self, name: str, backlog: int = _OUTBOX) -> None:
-        self._queue: queue.SimpleQueue[tuple[Callable[..., Any], tuple[Any, ...]] | None] = queue.SimpleQueue()
+        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()   # droppable calls and markers
+        self._urgent: deque[tuple[Callable[..., Any], tuple[Any, ...]]] = deque()
         self._backlog = backlog
         self.dropped = 0
         self.failed = 0
@@ -91,27 +104,35 @@ class Outbox:
         self._thread.start()
 
     def send(self, fn: Callable[..., Any], *args: Any, droppable: bool = False) -> None:
-        if droppable and self._queue.qsize() >= self._backlog:
+        if not droppable:
+            self._urgent.append((fn, args))
+            self._queue.put(_WAKE)
+        elif self._queue.qsize() < self._backlog:
+            self._queue.put((fn, args))
+        else:
             self.dropped += 1
-            return
-        self._queue.put((fn, args))
 
     def _run(self) -> None:
         while True:
             item = self._queue.get()
-            if item is None:
+            while self._urgent:
+                self._call(*self._urgent.popleft())
+            if item is _CLOSE:
                 return
-            fn, args = item
-            try:
-                fn(*args)
-            except Exception as exc:  # a closed session at shutdown, a reply to a gone query
-                self.failed += 1
-                if self.failed <= _ERRORS_LOGGED:
-                    print(f"outbox: {fn.__qualname__} failed: {exc!r}", file=sys.stderr)
+            if item is not _WAKE:
+                self._call(*item)
+
+    def _call(self, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
+        try:
+            fn(*args)
+        except Exception as exc:  # a closed session at shutdown, a reply to a gone query
+            self.failed += 1
+            if self.failed <= _ERRORS_LOGGED:
+                print(f"outbox: {fn.__qualname__} failed: {exc!r}", file=sys.stderr)
 
     def close(self, timeout_s: float = 2.0) -> None:
         """Publish what is queued (up to ``timeout_s``), then end the thread."""
-        self._queue.put(None)
+        self._queue.put(_CLOSE)
         self._thread.join(timeout_s)
 
 
@@ -158,7 +179,6 @@ class RobotNode:
         self._state_every = max(1, round(config.control_rate_hz / state_rate_hz))
         self._min_early_gap_s = self.loop.period_s / 2
         self._scheduled = 0
-        self._inbox: deque[tuple[str, bytes]] = deque()
         self._halts: deque[tuple[str, bytes]] = deque()
         self._vision: deque[tuple[float, bytes]] = deque(maxlen=_VISION_INBOX)
         self._config_queries: deque[zenoh.Query] = deque()
@@ -186,10 +206,13 @@ class RobotNode:
         self._outbox = Outbox(f"racbot-outbox-{team}-{robot_id}")
         self._state_pub = stream_publisher(s, k.state(team, robot_id))
         self._event_pub = event_publisher(s, k.event(team, robot_id))
+        self._commands = s.declare_subscriber(f"{k.prefix}/robot/{team}/{robot_id}/cmd/*",
+                                              zenoh.handlers.FifoChannel(_COMMAND_CHANNEL))
         self._subs = [
-            s.declare_subscriber(f"{k.prefix}/robot/{team}/{robot_id}/cmd/*", self._on_command),
-            s.declare_subscriber(k.team_halt(team), self._on_command),
-            s.declare_subscriber(k.all_halt(), self._on_command),
+            self._commands,  # halts on it are taken by their own subscriber, below
+            s.declare_subscriber(k.command(team, robot_id, "halt"), self._on_halt),
+            s.declare_subscriber(k.team_halt(team), self._on_halt),
+            s.declare_subscriber(k.all_halt(), self._on_halt),
             s.declare_subscriber(k.vision("*"), self._on_vision),
         ]
         self._queryable = s.declare_queryable(k.config(team, robot_id), self._on_config)
@@ -197,29 +220,24 @@ class RobotNode:
 
     # -- Zenoh callbacks: hand over and return ---------------------------------
 
-    def _on_command(self, sample: zenoh.Sample) -> None:
+    def _on_halt(self, sample: zenoh.Sample) -> None:
         try:
-            name = str(sample.key_expr).rsplit("/", 1)[-1]
             payload = sample.payload.to_bytes()
-            halt = name == "halt"
-            box, limit = (self._halts, _HALT_INBOX) if halt else (self._inbox, _INBOX)
             with self._lock:
                 self.commands_received += 1
-                full = len(box) >= limit
+                full = len(self._halts) >= _HALT_INBOX
                 if full:
                     self.dropped_commands += 1
                     self.commands_answered += 1
                 else:
-                    box.append((name, payload))
-                    first = len(box) == 1
+                    self._halts.append(("halt", payload))
             if full:
                 self._emit(wire.Event(self._wall_clock(), "rejected", None,
-                                      f"robot's {'halt' if halt else 'command'} queue is full ({limit} waiting): "
-                                      "command dropped", name if name in wire.COMMANDS else None))
-            elif halt or first:  # later commands of a burst are taken by the tick the first one wakes
+                                      f"robot's halt queue is full ({_HALT_INBOX} waiting): halt dropped", "halt"))
+            else:
                 self.loop.wake.set()
         except Exception as exc:  # a callback must never raise into Zenoh
-            print(f"robot {self.team}/{self.id}: command callback failed: {exc!r}", file=sys.stderr)
+            print(f"robot {self.team}/{self.id}: halt callback failed: {exc!r}", file=sys.stderr)
 
     def _on_vision(self, sample: zenoh.Sample) -> None:
         try:
@@ -274,9 +292,8 @@ class RobotNode:
         """Decode the waiting commands, halts first; answer the undecodable ones."""
         with self._lock:
             items = list(self._halts)
-            items.extend(self._inbox)
             self._halts.clear()
-            self._inbox.clear()
+        items.extend(self._take_commands(now_s))
         commands: list[Command] = []
         for name, payload in items:
             try:
@@ -284,6 +301,32 @@ class RobotNode:
             except wire.DecodeError as exc:
                 self._answer(now_s, "rejected", exc.seq, exc.reason, name if name in wire.COMMANDS else None)
         return commands
+
+    def _take_commands(self, now_s: float) -> list[tuple[str, bytes]]:
+        """The commands waiting in the channel (not halts): up to ``_INBOX``; the rest rejected unread."""
+        items: list[tuple[str, bytes]] = []
+        refused = 0
+        for _ in range(_COMMAND_CHANNEL):  # at most what waited: a flood cannot hold the tick here
+            sample = self._commands.try_recv()
+            if sample is None:
+                break
+            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            if name == "halt":
+                continue
+            if self.stop.is_set():  # shutting down: braking, taking no new motion
+                refused += 1
+                self._answer(now_s, "rejected", None, "robot is shutting down: braking",
+                             name if name in wire.COMMANDS else None)
+            elif len(items) < _INBOX:
+                items.append((name, sample.payload.to_bytes()))
+            else:
+                refused += 1
+                self._answer(now_s, "rejected", None, f"robot's command queue is full ({_INBOX} waiting): "
+                             "command dropped", name if name in wire.COMMANDS else None)
+        with self._lock:
+            self.commands_received += len(items) + refused
+            self.dropped_commands += refused
+        return items
 
     def _emit_own(self, event: Event) -> None:
         """A controller event that answers no command (arrived, halted, timeout, fault)."""
@@ -467,7 +510,6 @@ class RobotNode:
 
     def _brake_and_hold(self) -> None:
         with self._lock:
-            self._inbox.clear()
             self._halts.clear()
             self._halts.append(("halt", wire.encode_halt()))
         end = time.monotonic() + _SHUTDOWN_BRAKE_S

@@ -127,7 +127,7 @@ def test_commands_before_the_drive_answers_are_answered_at_once_and_never_pile_u
             outcome = robot.set_position(1.0, 0.0)
             assert not outcome.accepted and "drive has not answered" in outcome.reason
         assert robot.halt().accepted
-        assert not node._inbox and not node._halts
+        assert node._commands.try_recv() is None and not node._halts  # nothing waits
         assert node.commands_answered == node.commands_received == 6
 
 
@@ -165,7 +165,8 @@ def test_a_slow_event_subscriber_never_holds_up_a_tick(router):
     real_pub = node._event_pub
     node._event_pub = SimpleNamespace(put=blocked_put, undeclare=real_pub.undeclare)
     try:
-        node._inbox.extend(("setPosition", wire.encode_set_position(9.0, 0.0, seq=i)) for i in range(5))
+        for i in range(5):  # delivered to the robot's own command channel as they are put
+            node.session.put(node.keys.command("blue", 0, "setPosition"), wire.encode_set_position(9.0, 0.0, seq=i))
         ticking = threading.Thread(target=lambda: [node._tick(False) for _ in range(50)])
         ticking.start()
         ticking.join(TIMEOUT_S)
@@ -213,3 +214,49 @@ def test_vision_frames_pushed_out_of_a_full_queue_are_counted(router):
         assert node.counters()["vision_dropped"] == 8
     finally:
         node.close()
+
+
+def test_a_halts_answer_goes_out_ahead_of_waiting_motion_answers():
+    from racbot.server.node import Outbox
+
+    outbox = Outbox("test-outbox")
+    gate, sent = threading.Event(), []
+    try:
+        outbox.send(lambda: gate.wait(TIMEOUT_S))  # the publisher is busy
+        for i in range(100):  # a flood's answers pile up behind it
+            outbox.send(sent.append, f"motion {i}", droppable=True)
+        outbox.send(sent.append, "halt accepted")
+        outbox.send(sent.append, "halted")
+        gate.set()
+    finally:
+        outbox.close(TIMEOUT_S)
+    assert sent[:2] == ["halt accepted", "halted"]  # in their own order, before every motion answer
+    assert sent[2:] == [f"motion {i}" for i in range(100)]  # and nothing lost
+
+
+def test_commands_beyond_a_ticks_inbox_are_rejected_with_a_reason_and_counted(router):
+    from racbot.server import node as node_module
+
+    node = _node(router)
+    answers: list[wire.Event] = []
+    try:
+        with Field(connect=router) as field:
+            field.robot("blue", 0).on_event(answers.append)
+            end = time.monotonic() + TIMEOUT_S
+            while not node._event_pub.matching_status.matching and time.monotonic() < end:
+                time.sleep(0.01)  # the client's event subscription reaching the robot (bounded poll)
+            node._tick(False)  # the drive answers; the robot can take commands
+            n = node_module._INBOX + 40
+            key = node.keys.command("blue", 0, "setPosition")
+            for i in range(n):  # all waiting at once for one tick
+                node.session.put(key, wire.encode_set_position(0.5, 0.0, seq=i))
+            node._tick(False)
+            assert node.commands_received == n and node.commands_answered == n
+            assert node.dropped_commands == 40
+            end = time.monotonic() + TIMEOUT_S
+            while len(answers) < n and time.monotonic() < end:
+                time.sleep(0.01)  # the answers reaching the client (bounded poll)
+    finally:
+        node.close()
+    full = [e for e in answers if e.kind == "rejected" and "queue is full" in e.reason]
+    assert len(full) == 40 and all(e.command == "setPosition" for e in full)
