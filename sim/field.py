@@ -31,7 +31,7 @@ from racbot.server.geometry import Pose, VisionPose
 from racbot.sim.body import RobotBody
 from racbot.sim.camera import Camera, CameraFrame, CameraParams
 from racbot.sim.disturbances import BlockedWheel, CableDrag, Push, Script, WheelSlip
-from racbot.wire import keys
+from racbot.wire.keys import MAX_ROBOT_ID, TEAMS, check_robot
 
 if TYPE_CHECKING:  # the simulator needs no codec: it reads a decoded Disturb's fields
     from racbot.wire.codec import Disturb
@@ -55,15 +55,15 @@ def parse_robots(spec: str) -> list[RobotKey]:
         team, sep, ids = (part.strip() for part in item.partition(":"))
         if not sep or not ids:
             raise ValueError(f"robots: {item!r} is not TEAM:ID or TEAM:FIRST-LAST (e.g. 'blue:0-2')")
-        if team not in keys.TEAMS:
-            raise ValueError(f"robots: unknown team {team!r} in {item!r} (teams: {', '.join(keys.TEAMS)})")
+        if team not in TEAMS:
+            raise ValueError(f"robots: unknown team {team!r} in {item!r} (teams: {', '.join(TEAMS)})")
         first, dash, last = (part.strip() for part in ids.partition("-"))
         if not first.isdigit() or (dash and not last.isdigit()):
             raise ValueError(f"robots: bad id or range {ids!r} in {item!r} (expected N or N-M)")
         lo, hi = int(first), int(last) if dash else int(first)
         for rid in (lo, hi):
-            if rid > keys.MAX_ROBOT_ID:
-                raise ValueError(f"robots: id {rid} in {item!r} is outside 0-{keys.MAX_ROBOT_ID}")
+            if rid > MAX_ROBOT_ID:
+                raise ValueError(f"robots: id {rid} in {item!r} is outside 0-{MAX_ROBOT_ID}")
         if hi < lo:
             raise ValueError(f"robots: range {ids!r} in {item!r} runs backwards")
         for rid in range(lo, hi + 1):
@@ -106,7 +106,7 @@ class FieldSim:
         if len(set(self.keys)) != len(self.keys):
             raise ValueError("FieldSim: a robot is listed twice")
         for team, rid in self.keys:
-            keys.check_robot(team, rid)
+            check_robot(team, rid)
         if not (physics_rate_hz > 0 and max_catch_up_s > 0):
             raise ValueError("FieldSim: physics_rate_hz and max_catch_up_s must be > 0")
         start = formation(self.keys) if poses is None else dict(poses)

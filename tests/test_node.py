@@ -95,7 +95,7 @@ def test_a_tick_that_raises_brakes_faults_and_the_loop_keeps_serving(router):
         assert "internal error" in fault.reason and "ZeroDivisionError" in fault.reason
         state = robot.wait_state()
         assert state.mode == "fault" and "ZeroDivisionError" in (state.fault_reason or "")
-        assert node.drive._torques is None  # the motor drivers hold the wheels
+        assert SimDrive.KEY in node.drive.field.braking  # the motor drivers hold the wheels
         assert robot.halt().accepted       # the loop still serves halts ...
         while robot.wait_state().mode != "halted" and time.monotonic() < end:
             pass
