@@ -182,17 +182,19 @@ class FieldSim:
         dt, camera = self.dt_s, self.camera
         items = [(body, self.scripts[key], None if key in self.braking else self.torques[key])
                  for key, body in self.bodies.items()]
-        for _ in range(steps - skip):
-            t = self._step * dt
-            if t >= camera.next_capture_s:
+        step, next_capture = self._step, camera.next_capture_s
+        for step in range(step, step + steps - skip):
+            t = step * dt
+            if t >= next_capture:
                 camera.step(t, self._camera_poses())
+                next_capture = camera.next_capture_s
             for body, script, commanded in items:
                 torque = body.holding_torques() if commanded is None else commanded
                 if script.items:
                     body.step(dt, torque, script.effects(t, dt, body.pose))
                 else:
                     body.step(dt, torque)
-            self._step += 1
+        self._step = step + 1
         if skip:
             # The robots stand still through skipped time and nothing is seen:
             # a fresh camera starts at the new time (the old one would capture
@@ -208,8 +210,8 @@ class FieldSim:
                     camera.occlude(key + (self._epoch[key],), a, b)
         if self.now_s >= camera.next_capture_s:
             camera.step(self.now_s, self._camera_poses())
-        for key in self.keys:
-            if self.scripts[key].items:
+        for key, script in self.scripts.items():
+            if script.items:
                 self._prune(key)
 
     def arrived_frames(self, now_s: float) -> list[CameraFrame]:
