@@ -1,8 +1,8 @@
 """What the fuzz campaign and the flood bench share: a loopback fleet and a raw Zenoh observer.
 
 Written from protocol.md alone, like ``tests/test_system.py``'s ``Watch``: raw
-``zenoh`` + ``msgpack``, keys spelled out, no import of ``racbot.wire``
-(the module under test is not trusted to judge itself).
+``zenoh`` + ``msgpack``, keys spelled out, no import of the codec
+(``racbot.wire.codec``, the module under test, is not trusted to judge itself).
 
 - :class:`Fleet` starts ``racbot field`` on a free ``tcp/127.0.0.1`` port and one
   ``racbot robot`` per robot, each waited for by the line it prints once ready;
@@ -20,7 +20,6 @@ Every wait is on a condition with a deadline; nothing here sleeps to let time pa
 from __future__ import annotations
 
 import math
-import socket
 import subprocess
 import sys
 import threading
@@ -32,15 +31,12 @@ from typing import Callable, NamedTuple, Sequence
 import msgpack
 import zenoh
 
+from racbot.wire.net import free_port
+
 PREFIX = "racbot"
 READY_S = 30.0          # a process is up within this long, even on a loaded 2-core machine
 EVENT_LIMIT_BYTES = 1024  # protocol.md: events are at most this large
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def loopback_config(endpoint: str) -> zenoh.Config:

@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import socket
 import subprocess
 import sys
 import tempfile
@@ -33,7 +32,7 @@ import numpy as np
 import zenoh
 
 from racbot.wire import codec as wire
-from racbot.wire.net import NetConfig, command_publisher, open_session, stream_publisher
+from racbot.wire.net import NetConfig, command_publisher, free_port, open_session, stream_publisher
 
 TEAM, RID = "blue", 0
 POSE = (0.5, -0.3, 0.2)
@@ -64,11 +63,6 @@ print(json.dumps({"p50": np.percentile(late, 50), "p99": np.percentile(late, 99)
 def log(msg: str) -> None:
     print(f"[bench] {msg}", file=sys.stderr, flush=True)
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def stats_ms(samples: list[float]) -> tuple[float, float, float, int]:

@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import socket
 import statistics
 import subprocess
 import sys
@@ -31,7 +30,7 @@ import threading
 import time
 
 from racbot.wire import codec as wire
-from racbot.wire.net import NetConfig, open_session, stream_publisher
+from racbot.wire.net import NetConfig, free_port, open_session, stream_publisher
 
 CHROMIUM = "/usr/bin/chromium"
 BARE_SUBSCRIBER = """
@@ -47,11 +46,6 @@ print("ready", flush=True)
 threading.Event().wait()
 """
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def cpu_seconds(pid: int) -> float:

@@ -11,21 +11,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from typing import Sequence
 
 
-def _jsonable(value: object) -> object:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, list):
-        return [_jsonable(v) for v in value]
-    return value
-
-
 def _scenario(args: argparse.Namespace) -> int:
+    from racbot.client.values import jsonable
     from racbot.sim.scenarios import SCENARIOS
 
     if args.list or args.name is None:
@@ -51,7 +43,7 @@ def _scenario(args: argparse.Namespace) -> int:
 
         path = plot_result(result, args.plot)
         progress(f"figure written to {path}")
-    metrics = {k: _jsonable(v) for k, v in result.metrics.items()}
+    metrics = {k: jsonable(v) for k, v in result.metrics.items()}
     if args.json:
         print(json.dumps({"scenario": result.name, "seed": args.seed, **metrics,
                           "checks_passed": result.passed}))

@@ -15,8 +15,9 @@ import sys
 import time
 from typing import Any, Callable
 
-from racbot.wire import codec as wire
 from racbot.client.api import ANSWER_TIMEOUT_S, ConfigRefused, Field, Outcome, Robot, RobotRef
+from racbot.client.values import jsonable
+from racbot.wire import codec as wire
 from racbot.wire.net import add_net_args, net_from_args
 
 ROBOT_NAMES = tuple(f"{team}/{rid}" for team in wire.TEAMS for rid in range(wire.MAX_ROBOT_ID + 1))
@@ -264,16 +265,6 @@ def _halt(field: Field, args: argparse.Namespace) -> int:
     return _print_outcome(_robot(field, args).halt())
 
 
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    return value
-
-
 def _state(field: Field, args: argparse.Namespace) -> int:
     robot = _robot(field, args)
     try:
@@ -281,7 +272,7 @@ def _state(field: Field, args: argparse.Namespace) -> int:
     except TimeoutError as exc:
         print(exc, file=sys.stderr)
         return EXIT_FAILED
-    print(json.dumps(_jsonable(dataclasses.asdict(state))), flush=True)
+    print(json.dumps(jsonable(dataclasses.asdict(state))), flush=True)
     return EXIT_OK
 
 
@@ -318,12 +309,12 @@ def _config(field: Field, args: argparse.Namespace) -> int:
     robot = _robot(field, args)
     try:
         if not changes:
-            print(json.dumps(_jsonable(robot.get_config(args.timeout)), sort_keys=True), flush=True)
+            print(json.dumps(jsonable(robot.get_config(args.timeout)), sort_keys=True), flush=True)
             return EXIT_OK
         outcome = robot.set_config(changes, args.timeout)
         reply: dict[str, Any] = {"ok": outcome.accepted, "reason": outcome.reason}
         if outcome.accepted:
-            reply["config"] = _jsonable(robot.get_config(args.timeout))
+            reply["config"] = jsonable(robot.get_config(args.timeout))
     except (TimeoutError, ConfigRefused) as exc:
         print(exc, file=sys.stderr)
         return EXIT_FAILED

@@ -97,3 +97,14 @@ def check_timeout(name: str, value: float) -> float:
     if value <= 0:
         raise ValueError(f"{name} must be > 0 s, got {value!r}")
     return float(value)
+
+
+def jsonable(value: Any) -> Any:
+    """``value`` as JSON can hold it: non-finite floats as null, tuples as lists, keys as strings."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    return value

@@ -1,13 +1,12 @@
 """Start and end real ``racbot`` processes on 127.0.0.1 for the system tests, and watch them.
 
 ``Watch`` is a raw Zenoh + msgpack observer written from protocol.md alone
-(no import of the wire module).  Every wait is on an event (a line printed once a process is ready, a
+(no import of the codec).  Every wait is on an event (a line printed once a process is ready, a
 received message), bounded by a timeout; every process started is ended.
 """
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 import threading
@@ -17,13 +16,10 @@ from typing import Sequence
 import msgpack
 import zenoh
 
+from racbot.wire.net import free_port
+
 TIMEOUT_S = 30.0  # generous: the suite must pass on a loaded 2-core machine
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Process:

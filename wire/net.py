@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import socket
 from dataclasses import dataclass, field
 
 import zenoh
@@ -108,3 +109,10 @@ def stream_publisher(session: zenoh.Session, key: str, realtime: bool = False) -
     return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP,
                                      priority=zenoh.Priority.REAL_TIME if realtime else zenoh.Priority.DATA,
                                      express=realtime)
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now (for tests, benches and examples)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
