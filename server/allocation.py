@@ -8,14 +8,20 @@ From ``m v̇ = (τ_l + τ_r)/R`` and ``I ω̇ = L (τ_r − τ_l)/R``::
 
     τ_l = R (F − M/L) / 2        τ_r = R (F + M/L) / 2
 
-Saturation keeps the curvature: when a wheel would exceed the limit, *both*
-torques are scaled by the same factor, so the ratio of turning to pushing
-(the path's curvature) is kept and only the acceleration along it drops.
-Clipping each wheel alone would turn a saturated straight-line push into an
-unwanted turn.  Rotation is preferred: when a large push would scale the
-turning share below ``min(|turn|, limit/2)``, the turn keeps that share and
-the push takes what is left, so a robot far behind its reference still turns
-onto its path.  The map is continuous (no switching, no torque chatter).
+Write the demand as a push ``p = R F / 2`` and a turn ``t = R M / (2 L)``
+per wheel (``τ_l = p − t``, ``τ_r = p + t``).  What is guaranteed:
+
+- no wheel exceeds the limit, and a demand within it is met exactly;
+- saturated, the busier wheel is exactly at the limit, neither push nor turn
+  is more than asked or of the other sign, and the turn keeps at least
+  ``min(|t|, limit/2)``: a robot far behind its reference still turns onto
+  its path;
+- the curvature (``t / p``, the path's) is kept, both scaled by one factor,
+  unless that would leave the turn below ``min(|t|, limit/2)``: then the turn
+  gets exactly that and the push the rest.  Clipping each wheel alone would
+  instead turn a saturated straight-line push into an unwanted turn;
+- ``scale`` is the smallest share of push or turn delivered (1 unsaturated);
+- the map is continuous (no switching, no torque chatter).
 """
 
 from __future__ import annotations
@@ -48,10 +54,10 @@ def wheel_torques(force_n: float, moment_nm: float, robot: RobotParams) -> Alloc
     turn_floor = min(abs(turn), lim / 2)
     if abs(turn) * scale >= turn_floor:
         return Allocation((push - turn) * scale, (push + turn) * scale, scale)
-    # Rotation keeps its floor; the push gets the rest of the limit.
+    # Rotation keeps its floor; the push gets the rest of the limit (a smaller share than the turn's).
     turn_out = math.copysign(turn_floor, turn)
     push_out = math.copysign(lim - turn_floor, push)
-    return Allocation(push_out - turn_out, push_out + turn_out, scale)
+    return Allocation(push_out - turn_out, push_out + turn_out, (lim - turn_floor) / abs(push))
 
 
 def body_wrench(torque_left_nm: float, torque_right_nm: float, robot: RobotParams) -> tuple[float, float]:

@@ -31,24 +31,44 @@ def test_unsaturated_allocation_inverts_the_dynamic_model(fm):
         assert f2 == pytest.approx(force, abs=1e-9) and m2 == pytest.approx(moment, abs=1e-9)
 
 
-@given(wrench)
-def test_saturation_respects_the_limit_and_keeps_the_curvature(fm):
+robots = st.builds(RobotParams, wheel_radius_m=st.floats(0.01, 0.1), wheel_base_m=st.floats(0.06, 0.18),
+                   torque_max_nm=st.floats(0.05, 2.0))
+demand = st.tuples(st.floats(-1000, 1000), st.floats(-100, 100))
+
+
+@given(demand, robots)
+def test_saturation_keeps_every_stated_guarantee(fm, params):
     force, moment = fm
-    a = wheel_torques(force, moment, robot)
-    lim = robot.torque_max_nm
-    assert max(abs(a.torque_left_nm), abs(a.torque_right_nm)) <= lim + 1e-12
-    f2, m2 = body_wrench(a.torque_left_nm, a.torque_right_nm, robot)
-    turn = robot.wheel_radius_m * moment / (2 * robot.half_base_m)
+    a = wheel_torques(force, moment, params)
+    lim, eps = params.torque_max_nm, 1e-9
+    push = params.wheel_radius_m * force / 2
+    turn = params.wheel_radius_m * moment / (2 * params.half_base_m)
+    push_out = (a.torque_left_nm + a.torque_right_nm) / 2
     turn_out = (a.torque_right_nm - a.torque_left_nm) / 2
-    if abs(turn) * a.scale >= min(abs(turn), lim / 2):
-        # Both scaled by one factor: the ratio M/F (the curvature) is unchanged.
-        assert f2 == pytest.approx(a.scale * force, abs=1e-9) and m2 == pytest.approx(a.scale * moment, abs=1e-9)
-    else:
-        # A large push would have starved the rotation: it keeps min(|turn|, limit/2).
-        assert abs(turn_out) == pytest.approx(min(abs(turn), lim / 2))
-        assert max(abs(a.torque_left_nm), abs(a.torque_right_nm)) == pytest.approx(lim)
-    if moment != 0 and turn_out != 0:
-        assert math.copysign(1, m2) == math.copysign(1, moment)
+    assert max(abs(a.torque_left_nm), abs(a.torque_right_nm)) <= lim + eps
+    if abs(push) + abs(turn) <= lim:
+        assert push_out == pytest.approx(push, abs=eps) and turn_out == pytest.approx(turn, abs=eps)
+        assert a.scale == 1.0
+        return
+    assert max(abs(a.torque_left_nm), abs(a.torque_right_nm)) == pytest.approx(lim)  # the whole limit used
+    for asked, got in ((push, push_out), (turn, turn_out)):
+        assert abs(got) <= abs(asked) + eps and asked * got >= 0  # never more than asked, never reversed
+    floor = min(abs(turn), lim / 2)
+    assert abs(turn_out) >= floor - eps  # rotation keeps its floor
+    # Shares of demands too small to survive the wheels' sum and difference in floating point are not judged.
+    shares = [abs(got) / abs(asked) for asked, got in ((push, push_out), (turn, turn_out)) if abs(asked) > 1e-6 * lim]
+    kept = abs(push_out * turn - turn_out * push) <= 1e-9 * max(1.0, abs(push * turn))
+    # The curvature is kept (one factor for both) unless the turn is exactly at its floor.
+    assert kept or turn_out == pytest.approx(math.copysign(floor, turn), abs=eps)
+    assert a.saturated and (not shares or a.scale == pytest.approx(min(shares), rel=1e-6))
+
+
+def test_a_big_push_with_a_small_turn_keeps_the_turn_and_reports_the_push_share():
+    a = wheel_torques(1000.0, 0.05, robot)
+    turn = robot.wheel_radius_m * 0.05 / (2 * robot.half_base_m)
+    push = robot.wheel_radius_m * 1000.0 / 2
+    assert (a.torque_right_nm - a.torque_left_nm) / 2 == pytest.approx(turn)  # the whole turn
+    assert a.scale == pytest.approx((robot.torque_max_nm - turn) / push)      # the push's share, not |t|+|p|'s
 
 
 @given(wrench, st.floats(-1e-3, 1e-3), st.floats(-1e-4, 1e-4))

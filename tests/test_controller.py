@@ -28,9 +28,10 @@ def _rolling(k: int, v_mps: float) -> tuple[int, int]:
 
 
 def test_every_mode_and_command_has_a_transition_or_a_reason():
+    # A command a mode does not take is refused with that mode's own reason, never a generic one.
     for mode in Mode:
         for name in COMMAND_NAMES.values():
-            assert (mode, name) in TRANSITIONS or mode in REFUSALS or (mode, name) not in TRANSITIONS
+            assert (mode, name) in TRANSITIONS or mode in REFUSALS, (mode, name)
 
 
 def test_halt_is_accepted_in_every_mode():

@@ -44,19 +44,42 @@ def test_the_loop_ticks_at_its_rate_and_runs_an_extra_tick_when_woken():
     assert time.monotonic() - started >= 0.2
 
 
-def test_an_overrun_is_counted_and_the_schedule_restarts():
-    stop = threading.Event()
-    count = [0]
+class SimulatedTime:
+    """A clock and a waker on simulated time: waiting advances the clock, nothing sleeps."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def clock(self) -> float:
+        return self.now
+
+    def wait(self, timeout_s: float) -> bool:
+        self.now += timeout_s
+        return False
+
+    def set(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def test_an_overrun_is_counted_and_the_schedule_restarts_without_a_burst():
+    sim, stop, times = SimulatedTime(), threading.Event(), []
+    period = 1.0 / 500.0
 
     def tick(early: bool) -> None:
-        count[0] += 1
-        if count[0] == 5:
-            time.sleep(0.02)  # ten periods late
-        if count[0] >= 20:
+        times.append(sim.now)
+        if len(times) == 5:
+            sim.now += 10 * period  # this tick takes ten periods
+        if len(times) == 20:
             stop.set()
 
-    loop = RealTimeLoop(500.0, tick)
+    loop = RealTimeLoop(500.0, tick, wake=sim, clock=sim.clock)  # type: ignore[arg-type]
     loop.run(stop)
-    loop.wake.close()
-    assert loop.stats(max_age_s=0.0).overruns >= 1
-    assert count[0] == 20  # no burst of catch-up ticks was squeezed in beyond the schedule
+    assert loop.stats(max_age_s=0.0).overruns == 1
+    gaps = [b - a for a, b in zip(times, times[1:])]
+    assert gaps[4] > 10 * period - 1e-9  # the late tick ...
+    # ... and after it the schedule starts again from the late tick: one period apart,
+    # not the ten missed ticks squeezed in back to back to catch up.
+    assert all(abs(g - period) < 1e-9 for g in gaps[5:]), gaps[5:]
