@@ -16,6 +16,7 @@ import sys
 import threading
 from typing import Sequence
 
+from racbot.client.viewer.options import DEFAULT_PORT, claim_port, port_number
 from racbot.wire.net import DEFAULT_ENDPOINT
 
 _READY_TIMEOUT_S = 30.0
@@ -40,7 +41,7 @@ class _Child:
         assert self.proc.stderr is not None
         for line in self.proc.stderr:
             self.lines = (self.lines + [line.rstrip()])[-20:]
-            if self._ready_text in line:
+            if line.startswith(self._ready_text):  # "racbot field: cannot ..." is not "field: ..."
                 self.ready.set()
         self.proc.wait()
         self._on_exit.set()
@@ -59,7 +60,9 @@ def add_demo_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robots", default="blue:0,yellow:0", metavar="SPEC",
                    help="robots on the field, e.g. blue:0-2,yellow:0-1 (default: one per team)")
     p.add_argument("--host", default="127.0.0.1", help="viewer address (default 127.0.0.1)")
-    p.add_argument("--port", type=int, default=8080, help="viewer port (default 8080)")
+    p.add_argument("--port", type=port_number, default=None,
+                   help=f"viewer port; an explicit port that is taken is an error (default {DEFAULT_PORT}, "
+                        "or the next free one)")
     p.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help=f"the field's Zenoh endpoint (default {DEFAULT_ENDPOINT})")
     p.add_argument("--prefix", default="racbot", help="key prefix (default racbot)")
 
@@ -71,6 +74,12 @@ def main(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"racbot demo: {exc}", file=sys.stderr)
         return 2
+    if args.port is not None:
+        try:  # a taken viewer port fails the demo at once, before anything starts
+            claim_port(args.host, args.port)
+        except (OSError, ValueError) as exc:
+            print(f"racbot demo: {exc}", file=sys.stderr)
+            return 1
     net = ["--prefix", args.prefix]
     ended = threading.Event()
     stop = threading.Event()
@@ -78,20 +87,21 @@ def main(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.set())
     children: list[_Child] = []
     try:
-        field = _Child("field", ["field", "--robots", args.robots, "--listen", args.endpoint, *net], "field:", ended)
+        field = _Child("field", ["field", "--robots", args.robots, "--listen", args.endpoint, *net], "field: ", ended)
         children.append(field)
         if not _ready(field, stop, ended):
             return 0 if stop.is_set() else _failed(children)
         for team, rid in robots:
             children.append(_Child(f"robot {team}/{rid}", ["robot", "--team", team, "--id", str(rid),
-                                                            "--connect", args.endpoint, *net], "drive field", ended))
-        children.append(_Child("viewer", ["view", "--host", args.host, "--port", str(args.port),
-                                          "--connect", args.endpoint, *net], "viewer:", ended))
+                                                            "--connect", args.endpoint, *net], f"robot {team}/{rid}: ", ended))
+        port = [] if args.port is None else ["--port", str(args.port)]
+        children.append(_Child("viewer", ["view", "--host", args.host, *port, "--connect", args.endpoint, *net],
+                               "viewer: ", ended))
         for child in children[1:]:
             if not _ready(child, stop, ended):
                 return 0 if stop.is_set() else _failed(children)
         url = next((line.split("viewer: ", 1)[1] for line in children[-1].lines if "viewer: " in line),
-                   f"http://{args.host}:{args.port}")
+                   f"http://{args.host}:{args.port or DEFAULT_PORT}")
         print(f"racbot demo: {len(robots)} robots on the field; open {url}  (Ctrl-C ends everything)", flush=True)
         while not stop.is_set():
             if ended.wait(0.5) and any(c.proc.poll() is not None for c in children):

@@ -275,7 +275,10 @@ def main(args: argparse.Namespace) -> int:
         print(f"racbot field: {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # zenoh.ZError and friends: an endpoint in use, a bad config file
-        print(f"racbot field: cannot open the Zenoh session: {exc}", file=sys.stderr)
+        if "in use" in str(exc) and net.listen:
+            print(f"racbot field: {_who_listens(net)}", file=sys.stderr)
+        else:
+            print(f"racbot field: cannot open the Zenoh session: {exc}", file=sys.stderr)
         return 1
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -289,3 +292,22 @@ def main(args: argparse.Namespace) -> int:
             signal.signal(sig, handler)
         node.close()
     return 0
+
+
+def _who_listens(net: NetConfig) -> str:
+    """What holds the field's endpoint: another field (its ``sim/alive`` token answers) or something else."""
+    where = ", ".join(net.listen)
+    try:
+        probe = open_session(NetConfig(connect=net.listen, prefix=net.prefix, zenoh_config=net.zenoh_config))
+    except Exception:
+        probe = None
+    if probe is not None:
+        try:
+            alive = any(getattr(r, "ok", None) is not None
+                        for r in probe.liveliness().get(wire.Keys(net.prefix).sim_alive(), timeout=1.0))
+        finally:
+            probe.close()
+        if alive:
+            return (f"a field already runs at {where} (prefix {net.prefix}): stop it first, "
+                    "or start this one with --listen tcp/127.0.0.1:PORT")
+    return f"{where} is in use by another program: start the field with --listen tcp/127.0.0.1:PORT"

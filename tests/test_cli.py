@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+import socket
+import subprocess
+import sys
+
 import pytest
+
+from harness import Process
+from racbot.wire.net import free_port
 
 
 def test_racbot_version_and_the_scenario_list_exit_0(capsys):
@@ -15,3 +22,57 @@ def test_racbot_version_and_the_scenario_list_exit_0(capsys):
     assert stop.value.code == 0 and capsys.readouterr().out.strip() == f"racbot {version('racbot-rt')}"
     assert main(["scenario"]) == 0  # no name: the list, as --list
     assert "fig3a-setpoint" in capsys.readouterr().out
+
+
+def _run(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "racbot.client.cli", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.fixture
+def taken_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        yield s.getsockname()[1]
+
+
+def test_a_port_out_of_range_is_refused_by_view_and_demo():
+    for command in ("view", "demo"):
+        out = _run(command, "--port", "99999")
+        assert out.returncode == 2 and "port must be 0-65535" in out.stderr, out.stderr
+
+
+def test_an_explicit_port_that_is_taken_is_an_error_at_once(taken_port):
+    out = _run("view", "--port", str(taken_port), "--connect", f"tcp/127.0.0.1:{free_port()}")
+    assert out.returncode == 1 and f"cannot serve on 127.0.0.1:{taken_port}" in out.stderr, out.stderr
+    assert "Traceback" not in out.stderr
+    demo = _run("demo", "--port", str(taken_port), "--endpoint", f"tcp/127.0.0.1:{free_port()}")
+    assert demo.returncode == 1 and f"cannot serve on 127.0.0.1:{taken_port}" in demo.stderr, demo.stderr
+    assert "open http" not in demo.stdout  # nothing was started
+
+
+def test_the_default_viewer_port_moves_on_when_taken_and_says_so():
+    from racbot.client.viewer.options import claim_port
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        assert claim_port("127.0.0.1", port, fallback=True) != port
+        with pytest.raises(OSError, match="cannot serve"):
+            claim_port("127.0.0.1", port)
+
+
+def test_a_second_field_or_demo_on_one_endpoint_says_a_field_already_runs_there():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    field = Process(["field", "--robots", "blue:0", "--listen", endpoint], ready="field: ")
+    try:
+        field.wait_ready()
+        second = _run("field", "--robots", "blue:0", "--listen", endpoint)
+        assert second.returncode == 1 and f"a field already runs at {endpoint}" in second.stderr, second.stderr
+        demo = _run("demo", "--robots", "blue:0", "--endpoint", endpoint, "--port", "0")
+        assert demo.returncode == 1 and "field failed" in demo.stderr and "already runs" in demo.stderr
+        assert "open http" not in demo.stdout  # no URL of a demo that is not running
+    finally:
+        field.stop()

@@ -34,7 +34,7 @@ import zenoh
 from racbot.wire import codec as wire
 from racbot.client.api import Field, RobotRef
 from racbot.wire.net import NetConfig, command_publisher, net_from_args, open_session
-from racbot.client.viewer.options import DEFAULT_RENDER_HZ
+from racbot.client.viewer.options import DEFAULT_PORT, DEFAULT_RENDER_HZ, claim_port
 from racbot.client.viewer.commands import Commands
 from racbot.client.viewer.model import Telemetry
 from racbot.client.viewer.panels import Panels, field_table, robot_status
@@ -57,10 +57,12 @@ class Viewer:
     ``telemetry`` holds what was received, ``commands`` what the controls do.
     """
 
-    def __init__(self, net: NetConfig, *, host: str = "127.0.0.1", port: int = 8080,
-                 geometry: FieldGeometry | None = None, render_hz: float = DEFAULT_RENDER_HZ) -> None:
+    def __init__(self, net: NetConfig, *, host: str = "127.0.0.1", port: int = DEFAULT_PORT,
+                 geometry: FieldGeometry | None = None, render_hz: float = DEFAULT_RENDER_HZ,
+                 port_fallback: bool = False) -> None:
         if not render_hz > 0:
             raise ValueError(f"render rate must be > 0 Hz, got {render_hz!r}")
+        port = claim_port(host, port, port_fallback)  # before anything starts: a taken port fails at once
         self.geometry = geometry or FieldGeometry()
         self.telemetry = Telemetry()
         self._period_s = 1.0 / render_hz
@@ -77,7 +79,10 @@ class Viewer:
             self.field.close()
             raise
         try:
-            self.server = viser.ViserServer(host=host, port=_free_port(host) if port == 0 else port, verbose=False)
+            self.server = viser.ViserServer(host=host, port=port, verbose=False)
+            if self.server.get_port() != port:  # taken in between: viser moved on by itself
+                self.server.stop()
+                raise OSError(f"cannot serve on {host}:{port}: it was taken while the viewer started")
         except BaseException:
             self.session.close()
             self.field.close()
@@ -249,14 +254,6 @@ class Viewer:
             self._glyphs.pop(ref).remove()
         self.panels.set_robots([str(r) for r in alive])
 
-def _free_port(host: str) -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
-
-
 # --- racbot view ------------------------------------------------------------------------------------
 
 def main(args: argparse.Namespace) -> int:
@@ -270,13 +267,18 @@ def main(args: argparse.Namespace) -> int:
         print(f"racbot view: {exc}", file=sys.stderr)
         return 2
     try:
-        viewer = Viewer(net, host=args.host, port=args.port, geometry=geometry, render_hz=args.render_rate)
+        port = DEFAULT_PORT if args.port is None else args.port
+        viewer = Viewer(net, host=args.host, port=port, geometry=geometry, render_hz=args.render_rate,
+                        port_fallback=args.port is None)
     except (ConnectionError, zenoh.ZError, OSError) as exc:
         print(f"racbot view: {exc}", file=sys.stderr)
         return 1
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
+        if args.port is None and viewer.server.get_port() != DEFAULT_PORT:
+            print(f"racbot view: port {DEFAULT_PORT} is taken; serving on {viewer.server.get_port()}",
+                  file=sys.stderr, flush=True)
         print(f"viewer: {viewer.url}", file=sys.stderr, flush=True)
         stop.wait()
     finally:
