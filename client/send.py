@@ -29,6 +29,7 @@ Send one command and print the answer.  TARGET is a robot (TEAM/ID: blue/0 ... y
 followed by an ACTION, or one of the field-wide actions `list` and `halt`:
 
   racbot send list                                   robots alive, one per line
+  racbot send wait [TEAM/ID ...] [--timeout S]       until the field answers and each robot is localized
   racbot send halt --team blue | --all               halt a team or every robot
   racbot send blue/0 set-position X Y [H] [--v-max V] [--wait] [--timeout S]
   racbot send blue/0 set-velocity V ANGLE [--for S] [--ttl S]
@@ -85,6 +86,15 @@ def add_send_args(subparsers: Any) -> argparse.ArgumentParser:
     lst = targets.add_parser("list", parents=anywhere, help="the robots alive, one per line")
     lst.add_argument("--timeout", type=_seconds, default=1.0, metavar="S", help="liveliness query timeout (default 1 s)")
     lst.set_defaults(func=send, send_action="list")
+
+    wait = targets.add_parser("wait", parents=anywhere,
+                              help="wait until the network answers and each robot named is up and localized",
+                              description="Wait until the network answers (retrying while it does not), then "
+                                          "until each robot named is alive and localized: ready for commands.  "
+                                          "e.g. racbot send wait blue/0 yellow/0 --timeout 30")
+    wait.add_argument("robots", nargs="*", metavar="TEAM/ID", help="robots to wait for (none: the network only)")
+    wait.add_argument("--timeout", type=_seconds, default=30.0, metavar="S", help="give up after S seconds (default 30)")
+    wait.set_defaults(func=send, send_action="wait")
 
     halt = targets.add_parser("halt", parents=anywhere, help="halt a team (--team) or every robot (--all)")
     which = halt.add_mutually_exclusive_group(required=True)
@@ -152,6 +162,8 @@ def send(args: argparse.Namespace) -> int:
     stopped; ``state`` and ``config`` print JSON; ``list`` one robot a line.
     Exit status: 0 success, 1 rejected / no answer / nothing alive, 2 usage.
     """
+    if getattr(args, "send_action", "") == "wait":
+        return _wait(args)
     handler = _HANDLERS.get(getattr(args, "send_action", ""))
     if handler is None:
         print("racbot send: error: TARGET needs an ACTION (see racbot send --help)", file=sys.stderr)
@@ -165,6 +177,44 @@ def send(args: argparse.Namespace) -> int:
     except ConnectionError as exc:
         print(f"racbot send: {exc}", file=sys.stderr)
         return EXIT_FAILED
+
+
+def _wait(args: argparse.Namespace) -> int:
+    """``racbot send wait``: join the network (retrying), then wait for each robot to be localized."""
+    deadline = time.monotonic() + args.timeout
+    try:
+        refs = [RobotRef.parse(name) for name in args.robots]
+    except ValueError as exc:
+        print(f"racbot send: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    net = net_from_args(args)
+    while True:
+        try:
+            field = Field(net, answer_timeout=args.answer_timeout)
+            break
+        except ConnectionError as exc:
+            if time.monotonic() >= deadline:
+                print(f"racbot send: nothing answered within {args.timeout:g} s: {exc}", file=sys.stderr)
+                return EXIT_FAILED
+            time.sleep(0.2)  # the field is still starting
+    with field:
+        print(f"network: answers at {', '.join(net.connect or net.listen)}", flush=True)
+        for ref in refs:
+            robot, last = field.robot(ref.team, ref.id), "no state yet (is its `racbot robot` running?)"
+            while True:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    print(f"racbot send: {ref} not ready after {args.timeout:g} s: {last}", file=sys.stderr)
+                    return EXIT_FAILED
+                try:
+                    state = robot.wait_state(min(remaining, 1.0))
+                except TimeoutError:
+                    continue
+                if state.localized:
+                    print(f"{ref}: ready ({state.mode}, localized)", flush=True)
+                    break
+                last = "alive but not localized yet (no vision of it)"
+    return EXIT_OK
 
 
 def _robot(field: Field, args: argparse.Namespace) -> Robot:

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import os
+import re
+import signal
 import socket
 import subprocess
 import sys
 
 import pytest
 
-from harness import Process
+from harness import TIMEOUT_S, Process
 from racbot.wire.net import free_port
 
 
@@ -76,3 +79,52 @@ def test_a_second_field_or_demo_on_one_endpoint_says_a_field_already_runs_there(
         assert "open http" not in demo.stdout  # no URL of a demo that is not running
     finally:
         field.stop()
+
+
+def test_the_demo_serves_the_viewer_and_ctrl_c_ends_every_process_it_started():
+    import threading
+    import urllib.request
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    demo = subprocess.Popen([sys.executable, "-m", "racbot.client.cli", "demo", "--robots", "blue:0,yellow:0",
+                             "--endpoint", endpoint, "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    ready = threading.Event()
+
+    def read() -> None:
+        for line in demo.stdout:
+            lines.append(line)
+            if "open http" in line:
+                ready.set()
+    threading.Thread(target=read, daemon=True).start()
+    try:
+        assert ready.wait(TIMEOUT_S * 2), f"demo never ready: {lines} {demo.poll()}"
+        url = re.search(r"open (http://\S+)", "".join(lines)).group(1)
+        with urllib.request.urlopen(url, timeout=TIMEOUT_S) as page:
+            assert page.status == 200
+        children = _processes_using(endpoint)
+        assert len(children) == 4, children  # the field, two robots, the viewer
+        demo.send_signal(signal.SIGINT)
+        assert demo.wait(TIMEOUT_S) == 0
+        assert not _processes_using(endpoint)  # every one of them ended
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+            demo.wait()
+        for pid in _processes_using(endpoint):
+            os.kill(pid, signal.SIGKILL)
+
+
+def _processes_using(endpoint: str) -> list[int]:
+    """The pids of the racbot processes whose command line names ``endpoint`` (the demo's children)."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                args = open(f"/proc/{entry}/cmdline", "rb").read().split(b"\0")
+            except OSError:
+                continue
+            if endpoint.encode() in args and b"racbot.client.cli" in args and b"demo" not in args:
+                pids.append(int(entry))
+    return pids
