@@ -98,6 +98,32 @@ def _version() -> str:
         return "unknown"
 
 
+_EXAMPLES = {
+    "racbot": """examples:
+  racbot demo                                    a field, a robot a team and the viewer; open the URL it prints
+  racbot send blue/0 set-position 0.5 0.3 1.57   command a robot of a running field
+  racbot scenario fig3a-setpoint --plot a.png    one of the paper's experiments, in lockstep
+  racbot COMMAND --help                          each command's options and examples""",
+    "field": """examples:
+  racbot field --robots blue:0-2,yellow:0        4 robots on tcp/127.0.0.1:7447
+  racbot field --robots blue:0 --listen tcp/127.0.0.1:7500 --vision-noise 0.005""",
+    "robot": """examples:
+  racbot robot --team blue --id 0                its control loop, wheels on the running field
+  racbot robot --team blue --id 0 --drive sim    self-contained: its own simulated body, no field""",
+    "view": """examples:
+  racbot view                                    the field on tcp/127.0.0.1:7447, page on http://127.0.0.1:8080
+  racbot view --port 0 --connect tcp/127.0.0.1:7500""",
+    "demo": """examples:
+  racbot demo                                    blue/0 and yellow/0, viewer on http://127.0.0.1:8080
+  racbot demo --robots blue:0-2,yellow:0-2 --port 8090""",
+    "router": """examples:
+  racbot router --listen tcp/0.0.0.0:7447        a router other machines can reach (you choose to expose it)""",
+    "scenario": """examples:
+  racbot scenario                                the list
+  racbot scenario fig3b-velocity --plot fig3b.png --json""",
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
     from racbot.wire.net import add_net_args
     from racbot.server.node import add_robot_args
@@ -106,26 +132,33 @@ def build_parser() -> argparse.ArgumentParser:
     from racbot.client.viewer import add_view_args
     from racbot.sim.field_node import add_field_args
 
-    parser = argparse.ArgumentParser(prog="racbot", description="RACBOT-RT: control for differential-drive soccer robots")
+    parser = argparse.ArgumentParser(prog="racbot", description="RACBOT-RT: control for differential-drive soccer robots",
+                                     epilog=_EXAMPLES["racbot"], formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"racbot {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
-    fd = sub.add_parser("field", help="run the simulated field: robots' physics, drives and the camera")
+    fd = sub.add_parser("field", help="run the simulated field: robots' physics, drives and the camera",
+                        epilog=_EXAMPLES["field"], formatter_class=argparse.RawDescriptionHelpFormatter)
     add_field_args(fd)
     fd.set_defaults(func=_field)
-    rb = sub.add_parser("robot", help="run one robot's real-time control loop")
+    rb = sub.add_parser("robot", help="run one robot's real-time control loop",
+                        epilog=_EXAMPLES["robot"], formatter_class=argparse.RawDescriptionHelpFormatter)
     add_robot_args(rb)
     rb.set_defaults(func=_robot)
     add_send_args(sub)
-    vw = sub.add_parser("view", help="serve the live web viewer (viser) of a field, on 127.0.0.1 by default")
+    vw = sub.add_parser("view", help="serve the live web viewer (viser) of a field, on 127.0.0.1 by default",
+                        epilog=_EXAMPLES["view"], formatter_class=argparse.RawDescriptionHelpFormatter)
     add_view_args(vw)
     vw.set_defaults(func=_view)
-    dm = sub.add_parser("demo", help="a simulated field, its robots and the viewer, all on this machine")
+    dm = sub.add_parser("demo", help="a simulated field, its robots and the viewer, all on this machine",
+                        epilog=_EXAMPLES["demo"], formatter_class=argparse.RawDescriptionHelpFormatter)
     add_demo_args(dm)
     dm.set_defaults(func=_demo)
-    rt = sub.add_parser("router", help="run a Zenoh router for deployments across machines")
+    rt = sub.add_parser("router", help="run a Zenoh router for deployments across machines",
+                        epilog=_EXAMPLES["router"], formatter_class=argparse.RawDescriptionHelpFormatter)
     add_net_args(rt, listen_default=True)
     rt.set_defaults(func=_router)
-    sc = sub.add_parser("scenario", help="run one of the paper's experiments in lockstep simulation")
+    sc = sub.add_parser("scenario", help="run one of the paper's experiments in lockstep simulation",
+                        epilog=_EXAMPLES["scenario"], formatter_class=argparse.RawDescriptionHelpFormatter)
     sc.add_argument("name", nargs="?", help="scenario name (see --list)")
     sc.add_argument("--list", action="store_true", help="list the scenarios")
     sc.add_argument("--seed", type=int, default=0, help="random seed (default 0)")

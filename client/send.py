@@ -359,7 +359,7 @@ def _config(field: Field, args: argparse.Namespace) -> int:
     robot = _robot(field, args)
     try:
         if not changes:
-            print(json.dumps(jsonable(robot.get_config(args.timeout)), sort_keys=True), flush=True)
+            print(json.dumps(jsonable(robot.get_config(args.timeout)), sort_keys=True, indent=2), flush=True)
             return EXIT_OK
         outcome = robot.set_config(changes, args.timeout)
         reply: dict[str, Any] = {"ok": outcome.accepted, "reason": outcome.reason}
@@ -368,7 +368,7 @@ def _config(field: Field, args: argparse.Namespace) -> int:
     except (TimeoutError, ConfigRefused) as exc:
         print(exc, file=sys.stderr)
         return EXIT_FAILED
-    print(json.dumps(reply, sort_keys=True), flush=True)
+    print(json.dumps(reply, sort_keys=True, indent=2), flush=True)
     return EXIT_OK if outcome.accepted else EXIT_FAILED
 
 

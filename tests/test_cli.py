@@ -128,3 +128,20 @@ def _processes_using(endpoint: str) -> list[int]:
             if endpoint.encode() in args and b"racbot.client.cli" in args and b"demo" not in args:
                 pids.append(int(entry))
     return pids
+
+
+def test_every_command_s_help_shows_examples_that_parse():
+    from racbot.client.cli import _EXAMPLES, build_parser
+
+    parser = build_parser()
+    for command, text in _EXAMPLES.items():
+        examples = [line.split("   ")[0].strip() for line in text.splitlines()[1:]]
+        assert examples, command
+        for example in examples:
+            words = example.split()[1:]
+            if "COMMAND" in words:
+                continue
+            parser.parse_args(words)  # a stale example would raise SystemExit here
+    for command in ("field", "robot", "view", "demo", "router", "scenario"):
+        out = _run(command, "--help").stdout
+        assert "examples:" in out and f"racbot {command}" in out.split("examples:")[1], command

@@ -464,7 +464,11 @@ def test_send_state_prints_json(net: list[str], capsys: pytest.CaptureFixture[st
 
 def test_send_config(net: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     assert _send([*net, "blue/0", "config"]) == 0
-    assert json.loads(capsys.readouterr().out) == DEFAULT_CONFIG
+    out = capsys.readouterr().out
+    assert json.loads(out) == DEFAULT_CONFIG
+    keyed = [line.strip() for line in out.splitlines() if ":" in line]
+    assert len(keyed) == len(DEFAULT_CONFIG)  # one key a line, a person can read and grep it
+    assert all(any(line.startswith(json.dumps(key) + ":") for line in keyed) for key in DEFAULT_CONFIG)
     assert _send([*net, "blue/0", "config", "kinematic.k_x_ps=4.5"]) == 0
     reply = json.loads(capsys.readouterr().out)
     assert reply["ok"] and reply["config"]["kinematic.k_x_ps"] == 4.5
