@@ -7,6 +7,7 @@ received message), bounded by a timeout; every process started is ended.
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 import threading
@@ -103,6 +104,7 @@ class Watch:
         self.truth: dict[str, dict] = {}
         self.truth_log: dict[str, list[tuple[float, dict]]] = {}  # (time.monotonic() received, truth)
         self.states: dict[str, dict] = {}
+        self.state_log: list[dict] = []  # every state received, in order
         self.events: list[tuple[str, dict]] = []
         self.alive: dict[str, bool] = {}
         s = self.session
@@ -122,6 +124,8 @@ class Watch:
                 getattr(self, table)[robot] = msg
                 if table == "truth":
                     self.truth_log.setdefault(robot, []).append((time.monotonic(), msg))
+                else:
+                    self.state_log.append(msg)
                 self.cond.notify_all()
         return cb
 
@@ -169,6 +173,12 @@ class Watch:
 
     def speed(self, robot: str) -> float:
         return abs(self.truth[robot]["vel"][0])
+
+    def at_rest_at(self, robot: str, x: float, y: float, tol_m: float = 0.01) -> bool:
+        """Ground truth puts ``robot`` within ``tol_m`` of (x, y) and still (under 1 cm/s)."""
+        truth = self.truth.get(robot)
+        return (truth is not None and math.hypot(truth["pose"][0] - x, truth["pose"][1] - y) < tol_m
+                and abs(truth["vel"][0]) < 0.01)
 
     def close(self) -> None:
         for p in self._pubs.values():

@@ -18,13 +18,11 @@ import io
 import math
 import os
 import re
-import threading
 
 import pytest
 
-from harness import TIMEOUT_S, Network, Process, free_port
+from harness import Network, Process, Watch, free_port
 from racbot.wire import codec as wire
-from racbot.wire.net import NetConfig, open_session
 
 try:
     from playwright import sync_api
@@ -44,48 +42,6 @@ PAGE_TIMEOUT_MS = 60_000
 ARRIVAL_S = 25.0
 ROBOT = "blue/0"
 ANSWER = re.compile(r"setPosition\((-?\d+\.\d+), (-?\d+\.\d+), h=(-?\d+\.\d+)\): accepted")
-
-
-class Watch:
-    """Ground truth and states of every robot, from a raw subscription, with waits on conditions."""
-
-    def __init__(self, endpoint: str) -> None:
-        self.session = open_session(NetConfig(connect=(endpoint,)))
-        self.keys = wire.Keys()
-        self.cond = threading.Condition()
-        self.truth: dict[str, wire.Truth] = {}
-        self.states: dict[str, wire.State] = {}
-        self.state_log: list[wire.State] = []  # every state received, in order
-        self._subs = [self.session.declare_subscriber(self.keys.all_truth(), self._on_truth),
-                      self.session.declare_subscriber(self.keys.all_states(), self._on_state)]
-
-    def _on_truth(self, sample) -> None:
-        truth = wire.Truth.decode(sample.payload.to_bytes())
-        with self.cond:
-            self.truth[f"{truth.team}/{truth.id}"] = truth
-            self.cond.notify_all()
-
-    def _on_state(self, sample) -> None:
-        state = wire.State.decode(sample.payload.to_bytes())
-        with self.cond:
-            self.states[f"{state.team}/{state.id}"] = state
-            self.state_log.append(state)
-            self.cond.notify_all()
-
-    def wait(self, predicate, timeout: float = TIMEOUT_S, what: str = "condition") -> None:
-        with self.cond:
-            if not self.cond.wait_for(predicate, timeout):
-                raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-
-    def at_rest_at(self, robot: str, x: float, y: float, tol_m: float = 0.01) -> bool:
-        truth = self.truth.get(robot)
-        return (truth is not None and math.hypot(truth.pose[0] - x, truth.pose[1] - y) < tol_m
-                and abs(truth.vel[0]) < 0.01)
-
-    def close(self) -> None:
-        for sub in self._subs:
-            sub.undeclare()
-        self.session.close()
 
 
 class ViewerProcess(Process):
@@ -114,7 +70,7 @@ def net():
 def watch(net):
     w = Watch(net.endpoint)
     try:
-        w.wait(lambda: all(w.states.get(r) is not None and w.states[r].localized for r in (ROBOT, "yellow/0"))
+        w.wait(lambda: all(w.states.get(r) is not None and w.states[r]["localized"] for r in (ROBOT, "yellow/0"))
                and len(w.truth) == 2, what="both robots localized, both truths seen")
         yield w
     finally:
@@ -298,9 +254,9 @@ def test_go_button_drives_blue0_there_in_ground_truth(page, watch):
     text = wait_answer(page, "blue/0 setPosition(-0.800, 0.600, h=0.500): accepted", after=before)
     assert "seq=" in text
     # Arrived by its own account (position and heading; "at rest" alone is also true while it turns in place).
-    watch.wait(lambda: watch.at_rest_at(ROBOT, -0.8, 0.6) and watch.states[ROBOT].arrived
-               and watch.states[ROBOT].target == (-0.8, 0.6, 0.5), ARRIVAL_S, "blue/0 arrived at (-0.8, 0.6)")
-    assert abs(math.remainder(watch.truth[ROBOT].pose[2] - 0.5, 2 * math.pi)) < math.radians(2)
+    watch.wait(lambda: watch.at_rest_at(ROBOT, -0.8, 0.6) and watch.states[ROBOT]["arrived"]
+               and tuple(watch.states[ROBOT]["target"] or ()) == (-0.8, 0.6, 0.5), ARRIVAL_S, "blue/0 arrived at (-0.8, 0.6)")
+    assert abs(math.remainder(watch.truth[ROBOT]["pose"][2] - 0.5, 2 * math.pi)) < math.radians(2)
 
 
 @browser
@@ -328,11 +284,11 @@ def test_click_on_the_field_sends_blue0_to_the_clicked_point(page, watch):
 def test_halt_button_halts_a_moving_robot(page, watch):
     before = go(page, 1.2, -0.5, 0.0)
     wait_answer(page, "blue/0 setPosition(1.200, -0.500, h=0.000): accepted", after=before)
-    watch.wait(lambda: abs(watch.truth[ROBOT].vel[0]) > 0.2, what="blue/0 moving")
+    watch.wait(lambda: abs(watch.truth[ROBOT]["vel"][0]) > 0.2, what="blue/0 moving")
     before = press(page, "halt robot")
     wait_answer(page, "blue/0 halt: accepted", after=before)
-    watch.wait(lambda: watch.states[ROBOT].mode == "halted", what="blue/0 halted")
-    watch.wait(lambda: abs(watch.truth[ROBOT].vel[0]) < 0.01, what="blue/0 still")
+    watch.wait(lambda: watch.states[ROBOT]["mode"] == "halted", what="blue/0 halted")
+    watch.wait(lambda: abs(watch.truth[ROBOT]["vel"][0]) < 0.01, what="blue/0 still")
     sync_api.expect(page.locator("code", has_text="halted").first).to_be_visible()  # the robot panel's mode
 
 
@@ -342,7 +298,7 @@ def test_a_rejected_go_shows_the_robots_reason(page, watch):
     text = wait_answer(page, "rejected", after=before)
     assert "blue/0 setPosition(20.000, 0.000, h=0.000)" in text
     assert "outside the field" in text  # the robot's own words
-    assert watch.states[ROBOT].mode == "halted"  # it kept doing what it did
+    assert watch.states[ROBOT]["mode"] == "halted"  # it kept doing what it did
 
 
 @browser
@@ -351,15 +307,15 @@ def test_drive_toggle_renews_set_velocity_until_switched_off(page, watch):
     before = answer(page)
     page.get_by_label("drive", exact=True).check()
     wait_answer(page, "blue/0 setVelocity(0.30, angle=0.00) renewed: accepted", after=before)
-    watch.wait(lambda: watch.truth[ROBOT].vel[0] > 0.2, what="blue/0 driving")
+    watch.wait(lambda: watch.truth[ROBOT]["vel"][0] > 0.2, what="blue/0 driving")
     # 0.45 m at 0.3 m/s takes 1.5 s, three times the default ttl (0.5 s): only renewals keep it going.
-    x0 = watch.truth[ROBOT].pose[0]
-    watch.wait(lambda: watch.truth[ROBOT].pose[0] > x0 + 0.45, what="0.45 m driven")
-    assert watch.states[ROBOT].mode == "velocity" and watch.truth[ROBOT].vel[0] > 0.2
+    x0 = watch.truth[ROBOT]["pose"][0]
+    watch.wait(lambda: watch.truth[ROBOT]["pose"][0] > x0 + 0.45, what="0.45 m driven")
+    assert watch.states[ROBOT]["mode"] == "velocity" and watch.truth[ROBOT]["vel"][0] > 0.2
     before = answer(page)
     page.get_by_label("drive", exact=True).uncheck()
     wait_answer(page, "blue/0 drive off", after=before)
-    watch.wait(lambda: watch.states[ROBOT].mode == "halted", what="blue/0 timed out and halted")
+    watch.wait(lambda: watch.states[ROBOT]["mode"] == "halted", what="blue/0 timed out and halted")
 
 
 @browser
@@ -372,13 +328,13 @@ def test_hide_from_vision_reaches_the_simulated_field(page, watch):
     ages: list[float] = []
 
     def unseen() -> bool:
-        ages[:] = [s.vision_age or 0.0 for s in watch.state_log[since:] if f"{s.team}/{s.id}" == ROBOT]
+        ages[:] = [s.get("vision_age") or 0.0 for s in watch.state_log[since:] if f"{s['team']}/{s['id']}" == ROBOT]
         return max(ages, default=0.0) > 0.4
     try:
         watch.wait(unseen, what="blue/0 unseen for 0.4 s")
     except AssertionError as exc:
         raise AssertionError(f"{exc}; largest vision age seen {max(ages, default=0.0):.3f} s in {len(ages)} states") from None
-    watch.wait(lambda: (watch.states[ROBOT].vision_age or 1.0) < 0.2, what="blue/0 seen again")
+    watch.wait(lambda: (watch.states[ROBOT].get("vision_age") or 1.0) < 0.2, what="blue/0 seen again")
 
 
 @browser
@@ -386,9 +342,9 @@ def test_fig3c_replay_runs_on_the_live_field(page, watch):
     press(page, "Fig. 3C")
     done = page.locator("p", has_text="Fig. 3C").filter(has_text="done")
     sync_api.expect(done).to_be_visible(timeout=45_000)  # to the start (~3 s), then 7.6 s
-    watch.wait(lambda: watch.states[ROBOT].mode == "halted", what="blue/0 halted by the replay")
+    watch.wait(lambda: watch.states[ROBOT]["mode"] == "halted", what="blue/0 halted by the replay")
     # Fig. 3C ends heading along its last command, 1.3 rad, halted short of the field's edge.
-    x, y, h = watch.truth[ROBOT].pose
+    x, y, h = watch.truth[ROBOT]["pose"]
     assert abs(math.remainder(h - 1.3, 2 * math.pi)) < 0.15, h
     assert -2.0 < x < 0.0 and -1.0 < y < 1.5, (x, y)
 
@@ -399,12 +355,12 @@ def test_fig3a_replay_arrives_at_the_origin_against_the_cable(page, watch):
     done = page.locator("p", has_text="Fig. 3A").filter(has_text="done")
     sync_api.expect(done).to_be_visible(timeout=45_000)  # to the start (~3 s), then 6 s
     watch.wait(lambda: watch.at_rest_at(ROBOT, 0.0, 0.0), what="blue/0 at rest within 1 cm of (0, 0)")
-    assert abs(math.remainder(watch.truth[ROBOT].pose[2], 2 * math.pi)) < math.radians(2)
+    assert abs(math.remainder(watch.truth[ROBOT]["pose"][2], 2 * math.pi)) < math.radians(2)
 
 
 def _moving(watch: Watch, robot: str) -> bool:
     truth = watch.truth.get(robot)
-    return truth is not None and abs(truth.vel[0]) > 0.1
+    return truth is not None and abs(truth["vel"][0]) > 0.1
 
 
 @browser
@@ -420,19 +376,19 @@ def test_halt_team_then_halt_all_stop_the_robots_they_name(page, watch, net):
         # Both robots under way: blue/0 on its setPosition, yellow/0 on its renewed setVelocity (on a
         # loaded machine the page can answer after blue/0 has arrived, or yellow/0 has reached the edge).
         try:
-            watch.wait(lambda: watch.states[ROBOT].mode == "position" and watch.states[ROBOT].target == (-2.5, -1.0, 0.0)
-                       and watch.states["yellow/0"].mode == "velocity", what="both robots under way")
+            watch.wait(lambda: watch.states[ROBOT]["mode"] == "position" and tuple(watch.states[ROBOT]["target"] or ()) == (-2.5, -1.0, 0.0)
+                       and watch.states["yellow/0"]["mode"] == "velocity", what="both robots under way")
         except AssertionError as exc:
             raise AssertionError(f"{exc}: " + "; ".join(
-                f"{r} mode {watch.states[r].mode} truth {watch.truth[r].pose} vel {watch.truth[r].vel}"
+                f"{r} mode {watch.states[r]['mode']} truth {watch.truth[r]['pose']} vel {watch.truth[r]['vel']}"
                 for r in (ROBOT, "yellow/0"))) from None
         before = press(page, "halt team")
         wait_answer(page, "halt team blue sent", after=before)
-        watch.wait(lambda: watch.states[ROBOT].mode == "halted", what="blue/0 halted by its team's halt")
-        assert watch.states["yellow/0"].mode == "velocity"  # the other team's robot drives on
+        watch.wait(lambda: watch.states[ROBOT]["mode"] == "halted", what="blue/0 halted by its team's halt")
+        assert watch.states["yellow/0"]["mode"] == "velocity"  # the other team's robot drives on
         before = press(page, "halt all")
         wait_answer(page, "halt all sent", after=before)
-        watch.wait(lambda: watch.states["yellow/0"].mode == "halted", what="yellow/0 halted by halt all")
+        watch.wait(lambda: watch.states["yellow/0"]["mode"] == "halted", what="yellow/0 halted by halt all")
         watch.wait(lambda: not _moving(watch, ROBOT) and not _moving(watch, "yellow/0"), what="both still")
 
 
@@ -440,17 +396,17 @@ def test_halt_team_then_halt_all_stop_the_robots_they_name(page, watch, net):
 def test_push_drag_block_and_clear_act_on_the_simulated_robot(page, watch):
     before = go(page, -1.0, 0.0, 0.0)
     wait_answer(page, "blue/0 setPosition(-1.000, 0.000, h=0.000): accepted", after=before)
-    watch.wait(lambda: watch.at_rest_at(ROBOT, -1.0, 0.0) and watch.states[ROBOT].arrived, what="blue/0 at (-1, 0)")
+    watch.wait(lambda: watch.at_rest_at(ROBOT, -1.0, 0.0) and watch.states[ROBOT]["arrived"], what="blue/0 at (-1, 0)")
 
     # A push to the robot's left moves it sideways, which its wheels cannot do themselves.
-    x0, y0, _ = watch.truth[ROBOT].pose
+    x0, y0, _ = watch.truth[ROBOT]["pose"]
     before = press(page, "push 0.5 N·s")
     wait_answer(page, "blue/0 disturbance push(", after=before)
-    watch.wait(lambda: watch.truth[ROBOT].pose[1] - y0 > 0.003, what="blue/0 pushed to its left (+y)")
+    watch.wait(lambda: watch.truth[ROBOT]["pose"][1] - y0 > 0.003, what="blue/0 pushed to its left (+y)")
 
     # The cable pulls towards −x, straight behind the robot: its wheels push forwards to hold the pose.
     def forward_torque() -> float:
-        return sum(watch.states[ROBOT].torque)
+        return sum(watch.states[ROBOT]["torque"])
     before = press(page, "cable drag 1.5 N, 5 s")
     wait_answer(page, "blue/0 disturbance drag(", after=before)
     radius = 0.025  # the shipped robot's wheel radius: 1.5 N of drag takes about 0.0375 N·m in all
@@ -464,22 +420,22 @@ def test_push_drag_block_and_clear_act_on_the_simulated_robot(page, watch):
     # cannot let the robot reach the field's edge first).
     before = go(page, -3.5, 0.0, 0.0)
     wait_answer(page, "blue/0 setPosition(-3.500, 0.000, h=0.000): accepted", after=before)
-    watch.wait(lambda: watch.at_rest_at(ROBOT, -3.5, 0.0) and watch.states[ROBOT].arrived, what="blue/0 at (-3.5, 0)")
+    watch.wait(lambda: watch.at_rest_at(ROBOT, -3.5, 0.0) and watch.states[ROBOT]["arrived"], what="blue/0 at (-3.5, 0)")
     page.get_by_label("speed (m/s)", exact=True).fill("0.3")
     page.get_by_label("drive", exact=True).check()
-    watch.wait(lambda: watch.truth[ROBOT].vel[0] > 0.2, what="blue/0 driving")
+    watch.wait(lambda: watch.truth[ROBOT]["vel"][0] > 0.2, what="blue/0 driving")
     before = press(page, "block left wheel 1 s")
     wait_answer(page, "blue/0 disturbance block_wheel(side=left, duration=1.0) sent to the field", after=before)
     # The controller keeps its heading, so the free wheel stops too: the robot stalls, then drives on.
-    watch.wait(lambda: watch.truth[ROBOT].vel[0] < 0.1, what="blue/0 stalled by its blocked left wheel")
+    watch.wait(lambda: watch.truth[ROBOT]["vel"][0] < 0.1, what="blue/0 stalled by its blocked left wheel")
     try:
-        watch.wait(lambda: watch.truth[ROBOT].vel[0] > 0.25, what="blue/0 driving again after the block")
+        watch.wait(lambda: watch.truth[ROBOT]["vel"][0] > 0.25, what="blue/0 driving again after the block")
     except AssertionError as exc:
         st = watch.states[ROBOT]
         raise AssertionError(f"{exc}: mode {st.mode}, truth {watch.truth[ROBOT]}, ref {st.ref}, "
                              f"fault {st.fault_reason}, last answer {answer(page)!r}") from None
     page.get_by_label("drive", exact=True).uncheck()
-    watch.wait(lambda: watch.states[ROBOT].mode == "halted", what="blue/0 timed out and halted")
+    watch.wait(lambda: watch.states[ROBOT]["mode"] == "halted", what="blue/0 timed out and halted")
 
 
 @browser
