@@ -1,8 +1,8 @@
 """The controller keeps its safety promises whatever the reference, the estimate or the clock do.
 
-Every test drives the controller against the simulated body (``sim.robot``)
-and judges it in ground truth.  The rig below is ``sim.lockstep`` plus what a
-robot process adds around the core: a motor driver that holds the wheels
+Every test drives the controller against the simulated body on a one-robot
+``sim.field.FieldSim`` (the one stepping loop) and judges it in ground truth.
+The rig below is ``sim.lockstep`` plus what a robot process adds around the core: a motor driver that holds the wheels
 when told to (``TickResult.brake``) or when torques stop coming (a
 watchdog), a loop that can freeze, encoder counts that can jump, and the
 node's calls to ``Controller.fault`` / ``recover``.
@@ -24,9 +24,9 @@ from racbot.server.controller import Controller, ControllerEvent, Mode, Snapshot
 from racbot.server.geometry import Pose
 from racbot.server.kinematic import OutputLimiter
 from racbot.server.planner import Planner
-from racbot.sim.camera import Camera, CameraParams
+from racbot.sim.camera import CameraParams
 from racbot.sim.disturbances import BlockedWheel, Disturbance, Push, Script
-from racbot.sim.body import NO_EFFECTS, RobotBody
+from racbot.sim.field import FieldSim
 
 CFG = default_config()
 LIM = CFG.limits
@@ -49,8 +49,7 @@ class Rig:
     seed: int = 0
     believed_start: Pose | None = None  # the controller's initial pose (default: the true one)
     watchdog_s: float | None = WATCHDOG_S  # None: the drivers keep the last torques for ever
-    body: RobotBody = field(init=False)
-    camera: Camera = field(init=False)
+    sim: FieldSim = field(init=False)
     ctrl: Controller = field(init=False)
     # Recorded at every physics step: t, x, y, h, v, w of the body.
     truth: list[tuple[float, ...]] = field(default_factory=list)
@@ -58,12 +57,14 @@ class Rig:
     events: list[ControllerEvent] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        self.body = RobotBody.at(self.config.robot, self.start, seed=self.seed + 1)
-        self.camera = Camera(CameraParams(), seed=self.seed)
+        # The robot on a one-robot field: the same physics and camera stepping as everywhere else.
+        self.sim = FieldSim([KEY], {KEY: self.start}, robot_params=self.config.robot, camera_params=CameraParams(),
+                            scripts={KEY: Script(self.disturbances)}, seed=self.seed, physics_rate_hz=PHYSICS_HZ,
+                            max_catch_up_s=1.0, field=self.config.field)
+        self.body = self.sim.bodies[KEY]
         self.ctrl = Controller(self.config, initial_pose=self.believed_start or self.start)
-        self.script = Script(self.disturbances)
         self.step = 0
-        self.torques: tuple[float, float] | None = (0.0, 0.0)  # None: the drivers hold the wheels
+        self.driving = True  # False: the drivers hold the wheels (a brake, or the watchdog)
         self.last_tick_s = 0.0
         self.encoder_offset = (0, 0)
         self.commands: list[tuple[float, Command]] = []
@@ -91,36 +92,38 @@ class Rig:
         return self.step / PHYSICS_HZ
 
     def run(self, until_s: float) -> "Rig":
-        steps_per_tick, dt = round(PHYSICS_HZ * DT), 1.0 / PHYSICS_HZ
-        body, camera, script, truth = self.body, self.camera, self.script, self.truth
+        steps_per_tick, sim, truth = round(PHYSICS_HZ * DT), self.sim, self.truth
         end = round(until_s * PHYSICS_HZ)
         while self.step < end:
             t = self.step / PHYSICS_HZ
-            if t >= camera.next_capture_s:
-                camera.step(t, {KEY: body.pose})
+            sim.advance(t)  # the body at t, the camera's capture at t taken
             if self.step % steps_per_tick == 0 and not any(a <= t < b for a, b in self.frozen):
                 self.tick(t)
             watchdog = self.watchdog_s
-            if self.torques is not None and watchdog is not None and t - self.last_tick_s >= watchdog:
-                self.torques = None  # the motor drivers' watchdog
-            torques = body.holding_torques() if self.torques is None else self.torques
-            body.step(dt, torques, script.effects(t, dt, body.pose) if script.items else NO_EFFECTS)
-            s = body.state
-            truth.append((t + dt, s.x, s.y, s.h, s.v, s.w))
+            if self.driving and watchdog is not None and t - self.last_tick_s >= watchdog:
+                sim.brake(KEY)  # the motor drivers' watchdog
+                self.driving = False
             self.step += 1
+            sim.advance(self.step / PHYSICS_HZ)
+            s = self.body.state
+            truth.append((self.step / PHYSICS_HZ, s.x, s.y, s.h, s.v, s.w))
         return self
 
     def tick(self, t: float):
         while self.actions and self.actions[0][0] <= t + 1e-12:
             self.actions.pop(0)[1](self, t)
-        vision = [f.pose_of(KEY) for f in self.camera.arrived(t)]
+        vision = [f.pose_of(KEY) for f in self.sim.arrived_frames(t)]
         due = []
         while self.commands and self.commands[0][0] <= t + 1e-12:
             due.append(self.commands.pop(0)[1])
-        left, right = self.body.encoder_counts
+        left, right = self.sim.encoder(KEY)
         counts = (left + self.encoder_offset[0], right + self.encoder_offset[1])
         out = self.ctrl.tick(t, counts, [v for v in vision if v is not None], due)
-        self.torques = None if out.brake else (out.torque_left_nm, out.torque_right_nm)
+        if out.brake:
+            self.sim.brake(KEY)
+        else:
+            self.sim.set_torque(KEY, out.torque_left_nm, out.torque_right_nm)
+        self.driving = not out.brake
         self.last_tick_s = t
         self.ticks.append(out.snapshot)
         self.events.extend(out.events)
