@@ -18,14 +18,14 @@ from typing import Callable
 
 import numpy as np
 
-from racbot.wire.commands import Halt, SetPosition, SetVelocity
 from racbot.server.config import ControllerConfig, default_config
 from racbot.server.estimator import PoseEstimator
 from racbot.server.geometry import Pose, wrap_angle
-from racbot.sim.camera import Camera, CameraParams
+from racbot.sim.camera import CameraParams
 from racbot.sim.disturbances import BlockedWheel, CableDrag, Script
+from racbot.sim.field import FieldSim
 from racbot.sim.lockstep import ROBOT_KEY, Lockstep, Trace
-from racbot.sim.body import RobotBody
+from racbot.wire.commands import Halt, SetPosition, SetVelocity
 
 Progress = Callable[[str], None]
 
@@ -83,6 +83,11 @@ FIG2_SIGMA_VIS_M = 0.01          # σ²_vis = 1 cm²
 FIG2_ODO_VAR_M2PM = 1e-4         # σ²_odo = 1 cm² per metre of wheel travel
 
 
+FIG2_START = Pose(-4.0, 0.0, 0.0)   # from near one goal line ...
+FIG2_TORQUE_NM = 0.014               # ... at a torque that stops short of the other one in 10 s
+FIG2_DURATION_S = 10.0
+
+
 def fig2_filter(seed: int = 0, progress: Progress = _quiet) -> ScenarioResult:
     """Open loop, straight along +x at constant torque; the EKF fuses noisy odometry and vision.
 
@@ -93,36 +98,38 @@ def fig2_filter(seed: int = 0, progress: Progress = _quiet) -> ScenarioResult:
     cfg = default_config()
     est_params = dataclasses.replace(cfg.estimator, vision_sigma_m=FIG2_SIGMA_VIS_M,
                                      odo_wheel_var_m2pm=FIG2_ODO_VAR_M2PM)
-    body = RobotBody.at(cfg.robot, Pose(0.0, 0.0, 0.0), odometry_noise_m2pm=FIG2_ODO_VAR_M2PM, seed=seed + 1)
-    camera = Camera(CameraParams(sigma_m=FIG2_SIGMA_VIS_M, drop_probability=0.0, outlier_probability=0.0), seed=seed)
-    est = PoseEstimator(est_params, cfg.robot, initial=Pose(0.0, 0.0, 0.0))
-    dt, duration, torque = 0.001, 10.0, 0.02
-    last = body.encoder_counts
+    start = FIG2_START
+    sim = FieldSim([ROBOT_KEY], {ROBOT_KEY: start}, robot_params=cfg.robot, seed=seed,
+                   camera_params=CameraParams(sigma_m=FIG2_SIGMA_VIS_M, drop_probability=0.0, outlier_probability=0.0),
+                   odometry_noise_m2pm=FIG2_ODO_VAR_M2PM, field=cfg.field)
+    body = sim.bodies[ROBOT_KEY]
+    est = PoseEstimator(est_params, cfg.robot, initial=start)
+    sim.set_torque(ROBOT_KEY, FIG2_TORQUE_NM, FIG2_TORQUE_NM)
+    last = sim.encoder(ROBOT_KEY)
     mpc = cfg.robot.metres_per_count
     rows, vis_rows = [], []
-    for k in range(int(duration / dt)):
-        t = k * dt
-        camera.step(t, {ROBOT_KEY: body.pose})
-        if k % 2 == 0:
-            counts = body.encoder_counts
-            est.predict(t, (counts[0] - last[0]) * mpc, (counts[1] - last[1]) * mpc)
-            last = counts
-            for frame in camera.arrived(t):
-                meas = frame.pose_of(ROBOT_KEY)
-                if meas is not None:
-                    est.add_vision(t, meas)
-                    vis_rows.append((meas.t_capture_s, meas.x, meas.y, meas.h, 0.0))
-            p = est.pose
-            s = body.state
-            rows.append((t, s.x, s.y, s.h, p.x, p.y, p.h))
-        body.step(dt, (torque, torque))
+    for k in range(int(FIG2_DURATION_S * cfg.control_rate_hz)):
+        t = k / cfg.control_rate_hz
+        sim.advance(t)
+        counts = sim.encoder(ROBOT_KEY)
+        est.predict(t, (counts[0] - last[0]) * mpc, (counts[1] - last[1]) * mpc)
+        last = counts
+        for frame in sim.arrived_frames(t):
+            meas = frame.pose_of(ROBOT_KEY)
+            if meas is not None:
+                est.add_vision(t, meas)
+                vis_rows.append((meas.t_capture_s, meas.x, meas.y, meas.h, 0.0))
+        p = est.pose
+        s = body.state
+        rows.append((t, s.x, s.y, s.h, p.x, p.y, p.h))
     arr = np.array(rows)
     cols = dict(zip(("t", "x", "y", "h", "est_x", "est_y", "est_h"), arr.T))
     trace = Trace(cols, [], np.array(vis_rows), [])
     est_rmse, vis_rmse = _estimate_vs_vision(trace)
     metrics = {"estimate_rmse_m": est_rmse, "vision_rmse_m": vis_rmse,
-               "distance_travelled_m": float(arr[-1, 1])}
-    checks = [("fused estimate RMSE below raw vision RMSE", est_rmse < vis_rmse)]
+               "distance_travelled_m": float(arr[-1, 1] - start.x)}
+    checks = [("fused estimate RMSE below raw vision RMSE", est_rmse < vis_rmse),
+              ("stays on the field", bool(np.all(np.abs(arr[:, 1]) <= cfg.field.length_m / 2)))]
     return ScenarioResult("fig2-filter", metrics, checks, {"run": trace})
 
 
