@@ -12,8 +12,9 @@ wake the loop.  Halts have a queue of their own, drained first and always
 woken for, so no flood of other commands can delay or drop one.  The robot's
 other commands wait in a Zenoh FIFO channel that the loop empties each tick
 (no Python thread runs per command, so a flood of them does not fight the
-loop for the GIL); every command is answered (beyond ``_INBOX`` waiting in
-one tick, ``rejected`` unread) and counted.  The loop decodes, ticks the
+loop for the GIL); every command is answered or counted (of more than
+``_INBOX`` waiting in one tick the older are dropped unread, counted and
+answered by one ``rejected`` for the lot).  The loop decodes, ticks the
 :class:`~racbot.server.controller.Controller` and hands what it publishes
 (events, states, config replies) to an :class:`Outbox` thread, so a tick
 never waits on the network.
@@ -55,7 +56,7 @@ from racbot.server.field_drive import FieldDrive
 from racbot.server.loop import RealTimeLoop
 from racbot.server.timebase import RemoteClock
 
-_INBOX = 256          # setPosition/setVelocity (and unknown commands) read per tick; more are rejected unread
+_INBOX = 256          # setPosition/setVelocity (and unknown commands) taken per tick, the newest; older ones dropped
 # Commands wait for the loop in a Zenoh FIFO channel this deep.  Full, it would hold
 # up the session's receiving (halts too): 1.6 s of a 10 kHz flood, longer than a
 # stall that already brakes the robot (SAFETY.md 6).
@@ -269,9 +270,9 @@ class RobotNode:
 
     # -- the loop ------------------------------------------------------------------
 
-    def _emit(self, event: wire.Event) -> None:
+    def _emit(self, event: wire.Event, urgent: bool = False) -> None:
         superseded = event.kind in ("accepted", "rejected") and event.command in ("setPosition", "setVelocity")
-        self._outbox.send(self._event_pub.put, event.encode(), droppable=superseded)
+        self._outbox.send(self._event_pub.put, event.encode(), droppable=superseded and not urgent)
 
     def _serve_config(self) -> None:
         """Apply waiting config changes between ticks and answer each once applied."""
@@ -305,29 +306,35 @@ class RobotNode:
         return commands
 
     def _take_commands(self, now_s: float) -> list[tuple[str, bytes]]:
-        """The commands waiting in the channel (not halts): up to ``_INBOX``; the rest rejected unread."""
+        """The commands waiting in the channel (not halts): the newest ``_INBOX``.
+
+        Older ones beyond those (a flood the loop fell behind) are dropped
+        unread, counted, and answered by one ``rejected`` event for the lot:
+        their seqs are unread, so one answer per command would tell no sender
+        more, and answering each would make the loop fall further behind.
+        """
         items: list[tuple[str, bytes]] = []
-        refused = 0
         for _ in range(_COMMAND_CHANNEL):  # at most what waited: a flood cannot hold the tick here
             sample = self._commands.try_recv()
             if sample is None:
                 break
             name = str(sample.key_expr).rsplit("/", 1)[-1]
-            if name == "halt":
-                continue
-            if self.stop.is_set():  # shutting down: braking, taking no new motion
-                refused += 1
-                self._answer(now_s, "rejected", None, "robot is shutting down: braking",
-                             name if name in wire.COMMANDS else None)
-            elif len(items) < _INBOX:
+            if name != "halt":  # halts are taken by their own subscriber
                 items.append((name, sample.payload.to_bytes()))
-            else:
-                refused += 1
-                self._answer(now_s, "rejected", None, f"robot's command queue is full ({_INBOX} waiting): "
-                             "command dropped", name if name in wire.COMMANDS else None)
+        if self.stop.is_set():  # shutting down: braking, taking no new motion
+            dropped, items, why = items, [], "robot is shutting down: braking"
+        else:
+            dropped, items = items[:-_INBOX], items[-_INBOX:]
+            why = f"robot's command queue is full: the newest {_INBOX} of a tick are taken"
         with self._lock:
-            self.commands_received += len(items) + refused
-            self.dropped_commands += refused
+            self.commands_received += len(items) + len(dropped)
+            self.dropped_commands += len(dropped)
+        if dropped:
+            names = {name for name, _ in dropped}
+            command = names.pop() if len(names) == 1 and dropped[0][0] in wire.COMMANDS else None
+            self._emit(wire.Event(now_s + self._wall_offset_s, "rejected", None,
+                                  f"{why}: {len(dropped)} older command{'s' if len(dropped) > 1 else ''} "
+                                  "dropped unread", command), urgent=True)
         return items
 
     def _emit_own(self, event: ControllerEvent) -> None:

@@ -235,7 +235,7 @@ def test_a_halts_answer_goes_out_ahead_of_waiting_motion_answers():
     assert sent[2:] == [f"motion {i}" for i in range(100)]  # and nothing lost
 
 
-def test_commands_beyond_a_ticks_inbox_are_rejected_with_a_reason_and_counted(router):
+def test_a_ticks_oldest_commands_beyond_its_inbox_are_dropped_counted_and_answered_once(router):
     from racbot.server import node as node_module
 
     node = _node(router)
@@ -252,12 +252,15 @@ def test_commands_beyond_a_ticks_inbox_are_rejected_with_a_reason_and_counted(ro
             for i in range(n):  # all waiting at once for one tick
                 node.session.put(key, wire.encode_set_position(0.5, 0.0, seq=i))
             node._tick(False)
-            assert node.commands_received == n and node.commands_answered == n
-            assert node.dropped_commands == 40
+            assert node.commands_received == n and node.dropped_commands == 40
+            assert node.commands_answered == node_module._INBOX  # the newest, answered one by one
             end = time.monotonic() + TIMEOUT_S
-            while len(answers) < n and time.monotonic() < end:
+            while len(answers) < node_module._INBOX + 1 and time.monotonic() < end:
                 time.sleep(0.01)  # the answers reaching the client (bounded poll)
     finally:
         node.close()
     full = [e for e in answers if e.kind == "rejected" and "queue is full" in e.reason]
-    assert len(full) == 40 and all(e.command == "setPosition" for e in full)
+    assert len(full) == 1 and "40 older commands dropped unread" in full[0].reason
+    assert full[0].command == "setPosition" and full[0].seq is None
+    answered = sorted(e.seq for e in answers if e.seq is not None)
+    assert answered == list(range(40, n))  # the newest were taken, the oldest dropped

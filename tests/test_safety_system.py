@@ -140,8 +140,9 @@ def test_floods_of_commands_never_delay_or_lose_a_halt(net, watch):
     _halted(watch, robot)
     state = watch.states[robot]
     loop = state["loop"]
-    # Every command was answered or counted: nothing vanished.
-    assert loop["commands_received"] >= loop["commands_answered"] >= loop["commands_received"] - 300
+    # Every command was answered or counted (dropped): nothing vanished.
+    answered_or_counted = loop["commands_answered"] + loop["dropped_commands"]
+    assert loop["commands_received"] >= answered_or_counted >= loop["commands_received"] - 300
 
 
 FLOOD = r"""
