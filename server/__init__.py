@@ -20,6 +20,10 @@ One control tick (``Controller.tick(now_s, encoder_counts, vision, commands)``):
 Modules, one per block: ``planner``, ``geometry`` (pose error, wrap),
 ``kinematic`` (with the ``OutputLimiter``), ``adaptive``, ``allocation``, ``estimator``; ``controller``
 wires them and owns the command state machine; ``config`` holds the
-parameters.  Nothing in this package reads a clock, touches the network or
-imports a codec or a viewer: time and data are passed in.
+parameters; ``drive`` is the interface to the wheels.  None of these reads a
+clock, touches the network or imports a codec or a viewer: time and data are
+passed in.  The robot process's edge is here too, and is where the clock and
+the network live: ``node`` (Zenoh), ``loop`` (the real-time schedule),
+``field_drive`` (wheels on a ``racbot field``) and ``timebase`` (other
+machines' clocks).
 """
