@@ -8,8 +8,8 @@ checked in the field's ground truth (``sim/<team>/<id>/truth``) and the
 robot's state, read with a separate Zenoh session.  Every wait is on a
 condition with a deadline; every process and the browser are closed.
 The browser tests are skipped only when Chromium (or Playwright) is missing;
-three quick tests of the ellipse, the telemetry store and the replay tables
-run without them.
+quick tests of the ellipse, the telemetry store, the replay tables, the
+panels and the commands (on a viser server without a page) run without them.
 """
 
 from __future__ import annotations
@@ -18,6 +18,8 @@ import io
 import math
 import os
 import re
+import time
+from types import SimpleNamespace
 
 import pytest
 
@@ -41,7 +43,8 @@ VIEWPORT = {"width": 1280, "height": 800}
 PAGE_TIMEOUT_MS = 60_000
 ARRIVAL_S = 25.0
 ROBOT = "blue/0"
-ANSWER = re.compile(r"setPosition\((-?\d+\.\d+), (-?\d+\.\d+), h=(-?\d+\.\d+)\): accepted")
+_NUMBER = r"(-?\d+(?:\.\d+)?)"
+ANSWER = re.compile(rf"setPosition\({_NUMBER} m, {_NUMBER} m, {_NUMBER} rad\): accepted")
 
 
 class ViewerProcess(Process):
@@ -55,6 +58,19 @@ class ViewerProcess(Process):
     def url(self) -> str:
         match = next(m for line in self.lines if (m := re.search(r"viewer: (http://\S+)", line)))
         return match.group(1)
+
+
+@pytest.fixture
+def panels():
+    """The page's widgets on a viser server of their own (127.0.0.1, a free port), no browser."""
+    import viser
+    from racbot.client.viewer.panels import Panels
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        yield Panels(server)
+    finally:
+        server.stop()
 
 
 @pytest.fixture(scope="module")
@@ -237,6 +253,153 @@ def test_replays_follow_the_lockstep_scenarios():
     assert ("position", (0.0, 0.0, 0.0)) in [(s.kind, s.values) for s in fig3a.steps]
 
 
+def test_the_robot_chosen_first_is_blue0_else_the_lowest_alive_and_a_users_pick_stays(panels):
+    from racbot.client.api import RobotRef
+    from racbot.client.viewer.panels import NO_ROBOT
+
+    blue = [RobotRef("blue", i) for i in (0, 2, 10)]
+    yellow0 = RobotRef("yellow", 0)
+    panels.set_robots([yellow0])  # yellow/0 came up first
+    assert panels.robot.value == "yellow/0"
+    panels.set_robots([yellow0, blue[1], blue[2]])
+    assert panels.robot.value == "blue/2"  # blue before yellow, and 2 before 10 (numbers, not text)
+    panels.set_robots([yellow0, *blue])
+    assert panels.robot.value == "blue/0"  # blue/0 as soon as it is alive
+    assert panels.robot.options == ("blue/0", "blue/2", "blue/10", "yellow/0")
+    panels.robot.value = "yellow/0"  # the user's pick (a page's choice lands in the same value)
+    panels.set_robots([yellow0, blue[0]])
+    assert panels.robot.value == "yellow/0"  # kept while it is alive
+    panels.set_robots([blue[2]])
+    assert panels.robot.value == "blue/10"  # it stopped: the lowest alive again
+    panels.set_robots([])
+    assert panels.robot.value == NO_ROBOT
+
+
+def _commands(panels, telemetry, published):
+    from racbot.client.viewer.commands import Commands
+    from racbot.client.viewer.scene import FieldGeometry
+
+    # No Field: these controls only read the panels and the telemetry and publish disturbances.
+    return Commands(None, telemetry, panels, FieldGeometry(), published.append)  # type: ignore[arg-type]
+
+
+def test_click_to_go_starts_off_so_a_stray_click_sends_nothing(panels):
+    from racbot.client.viewer.model import Telemetry
+
+    tel = Telemetry()
+    commands = _commands(panels, tel, [])
+    try:
+        assert panels.click_go.value is False
+        # A click's ray from 10 m above the centre, straight down.
+        click = SimpleNamespace(ray_origin=(0.0, 0.0, 10.0), ray_direction=(0.0, 0.0, -1.0))
+        commands.on_scene_click(click)
+        assert tel.answers_since(0) == []  # nothing sent, nothing answered
+        panels.click_go.value = True  # the user turns it on
+        commands.on_scene_click(click)
+        assert [a.text for a in tel.answers_since(0)] == ["no robot selected"]  # the click went through
+    finally:
+        commands.close()
+
+
+def test_pushes_and_every_number_on_the_page_are_rounded_with_units(panels):
+    from racbot.client.api import RobotRef
+    from racbot.client.viewer.model import Telemetry
+    from racbot.client.viewer.panels import field_table, robot_status
+    from racbot.client.viewer.replay import REPLAYS, step_text
+    from racbot.client.viewer.text import quantity
+
+    long_float = re.compile(r"\d\.\d{5,}")
+    assert quantity(0.49999999, "N·s") == "0.5 N·s" and quantity(-0.0004, "m") == "0 m"
+    assert panels.push.label == "push 0.5 N·s" and panels.drag.label == "cable drag 1.5 N, 5 s"
+
+    # A push to the left of a robot heading 0.5 rad: (−0.5·sin 0.5, 0.5·cos 0.5) = (−0.2397, 0.4388) N·s.
+    tel, published = Telemetry(), []
+    tel.set_sim_alive(True)
+    tel.add_state(wire.State(1000.0, "blue", 0, "position", (-1.0, 0.0, 0.5), (0.0, 0.0), None))
+    panels.set_robots([RobotRef("blue", 0)])
+    commands = _commands(panels, tel, published)
+    try:
+        commands.push()
+    finally:
+        commands.close()
+    assert published[0].ix == -0.5 * math.sin(0.5) and published[0].iy == 0.5 * math.cos(0.5)  # exact on the wire
+    assert tel.answers_since(0)[-1].text == "blue/0 disturbance push(ix=-0.24 N·s, iy=0.44 N·s) sent to the field"
+
+    # The status and the table: every number with its places and unit, never "-0.000".
+    state = wire.State(1000.0, "blue", 0, "position", (0.19999999999, -1e-5, 0.5), (0.30000000004, -2e-7),
+                       (-0.8, 0.6, 0.5), error=(1e-6, -3e-6, 0.001), vel_desired=(0.3, 0.0),
+                       theta_v=(1.5, 0.49999999, 0.0), theta_w=(0.0123456, 0.02, -1e-9))
+    status = robot_status(state, None, [])
+    for part in ("**pose** x 0.200 m, y 0.000 m, h 0.500 rad", "**target** -0.800 m, 0.600 m, 0.500 rad",
+                 "**v, ω** 0.300 m/s, 0.000 rad/s", "desired 0.300 m/s, 0.000 rad/s",
+                 "**θ_v** 1.500 kg, 0.500 N·s/m, 0.000 N", "**θ_ω** 0.012 kg·m², 0.020 N·m·s, 0.000 N·m"):
+        assert part in status, (part, status)
+    table = field_table([("blue/0", state)])
+    assert "| blue/0 | position | 0.200 | 0.000 | 0.500 |" in table
+    # The replay's progress line: 3.8 − 3.0 s of a held wheel is 0.7999999999999998 s.
+    assert step_text(REPLAYS["Fig. 3B"].steps[1]) == "block 0.8 s"
+    for text in (status, table, step_text(REPLAYS["Fig. 3A"].steps[0])):
+        assert "-0.000" not in text and not long_float.search(text), text
+
+
+def test_the_legend_says_the_stray_white_dots_are_the_cameras_outliers():
+    from racbot.client.viewer.panels import LEGEND
+
+    assert "white dots: vision samples" in LEGEND
+    assert "stray white dots away from a robot are the simulated camera's outliers" in LEGEND
+    assert "the robot's filter rejects" in LEGEND
+
+
+def _eventually(predicate, what: str, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.01)
+
+
+def test_a_replays_track_stays_on_the_field_until_cleared():
+    import numpy as np
+    from racbot.client.api import Outcome, RobotRef
+    from racbot.client.viewer.model import WINDOW_S, Telemetry
+    from racbot.client.viewer.replay import Replay, ReplayRunner, Step
+
+    tel = Telemetry()
+    ref = RobotRef("blue", 0)
+
+    def drive(t0: float, x0: float, seconds: float) -> None:
+        """States of a robot driving along +x at 0.1 m/s, one every 0.1 s."""
+        for k in range(round(seconds * 10) + 1):
+            tel.add_state(wire.State(t0 + 0.1 * k, "blue", 0, "velocity", (x0 + 0.01 * k, 0.0, 0.0), (0.1, 0.0), None))
+
+    class Robot:
+        """Stands in for the client library's Robot: answers at once; its setVelocity drives for 20 s."""
+
+        ref, state = RobotRef("blue", 0), None
+
+        def set_position(self, x, y, h, wait=False, timeout=None):
+            return Outcome(True, "accepted", 1, arrived=True)
+
+        def set_velocity(self, v, angle):
+            drive(1000.0, 0.0, 2 * WINDOW_S)
+            return Outcome(True, "accepted", 2)
+
+        def halt(self):
+            return Outcome(True, "accepted", 3)
+
+    runner = ReplayRunner(tel, lambda _msg: None)
+    replay = Replay("test", (0.0, 0.0, 0.0), (Step(0.0, "velocity", (0.1, 0.0)), Step(0.0, "halt")), 0.0)
+    assert runner.start(replay, Robot())  # type: ignore[arg-type]
+    _eventually(lambda: not runner.running, "the replay to end")
+    kept = tel.replay_track(ref)
+    # 20 s at 0.1 m/s: the replay's track keeps all 2 m, the live track only its last 10 s (1 m).
+    assert kept[0, 0] == 0.0 and abs(kept[-1, 0] - 2.0) < 1e-9 and len(kept) == 201
+    assert abs(tel.track(ref)[0, 0] - 1.0) < 0.011
+    drive(1020.1, 2.0, 2 * WINDOW_S)  # after the replay the robot drives on, 20 s more
+    assert np.array_equal(tel.replay_track(ref), kept)  # the replay's track is not trimmed nor extended
+    tel.clear_replay_tracks()  # "clear track"
+    assert len(tel.replay_track(ref)) == 0
+
+
 # --- in Chromium ------------------------------------------------------------------------------
 
 @browser
@@ -246,12 +409,14 @@ def test_page_loads_and_lists_both_robots(page, watch):
     sync_api.expect(table).to_contain_text("blue/0")
     sync_api.expect(table).to_contain_text("yellow/0")
     sync_api.expect(page.get_by_label("robot", exact=True)).to_have_value(ROBOT)  # the first robot is selected
+    sync_api.expect(page.get_by_label("click to go", exact=True)).not_to_be_checked()
+    sync_api.expect(page.locator("p", has_text="Legend")).to_contain_text("the simulated camera's outliers")
 
 
 @browser
 def test_go_button_drives_blue0_there_in_ground_truth(page, watch):
     before = go(page, -0.8, 0.6, 0.5)
-    text = wait_answer(page, "blue/0 setPosition(-0.800, 0.600, h=0.500): accepted", after=before)
+    text = wait_answer(page, "blue/0 setPosition(-0.8 m, 0.6 m, 0.5 rad): accepted", after=before)
     assert "seq=" in text
     # Arrived by its own account (position and heading; "at rest" alone is also true while it turns in place).
     watch.wait(lambda: watch.at_rest_at(ROBOT, -0.8, 0.6) and watch.states[ROBOT]["arrived"]
@@ -259,20 +424,61 @@ def test_go_button_drives_blue0_there_in_ground_truth(page, watch):
     assert abs(math.remainder(watch.truth[ROBOT]["pose"][2] - 0.5, 2 * math.pi)) < math.radians(2)
 
 
+def _field_green(page):
+    """Where the canvas shows the field's green plane, as a boolean image."""
+    import numpy as np
+    from PIL import Image
+
+    png = page.locator("canvas").first.screenshot()
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int32)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    return (g > 60) & (g > r + 25) & (g > b + 15)
+
+
+def _overlap(a, b) -> float:
+    """Intersection over union of two boolean images."""
+    return float((a & b).sum() / max(1, (a | b).sum()))
+
+
+def _wait_for_view(page, top, test, what: str) -> None:
+    """Take screenshots until ``test(overlap of the green plane with the one in ``top``)`` holds."""
+    deadline = time.monotonic() + PAGE_TIMEOUT_MS / 1000
+    while not test(overlap := _overlap(_field_green(page), top)):
+        assert time.monotonic() < deadline, f"timed out waiting for {what} (overlap with the top view {overlap:.3f})"
+
+
+@browser
+def test_reset_view_brings_a_dragged_camera_back_to_the_top_view(page, watch):
+    top = _field_green(page)  # the page still shows its initial camera
+    box = page.locator("canvas").first.bounding_box()
+    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(cx, cy)
+    page.mouse.down()
+    page.mouse.move(cx + 150, cy - 200, steps=20)  # orbit: the field turns and tilts
+    page.mouse.up()
+    _wait_for_view(page, top, lambda overlap: overlap < 0.8, "the drag to turn the field")
+    page.get_by_role("button", name="reset view", exact=True).click()
+    _wait_for_view(page, top, lambda overlap: overlap > 0.97, "the top view again")
+
+
 @browser
 def test_click_on_the_field_sends_blue0_to_the_clicked_point(page, watch):
     from racbot.client.viewer.scene import CAMERA_FOV_RAD, FieldGeometry, top_view
 
-    # The initial camera hangs at height z over the centre looking straight
+    # The initial camera (and "reset view", the test before) hangs at height z over the centre looking straight
     # down with +y up, so a world point (x, y) shows at
     # (cx + x·k, cy − y·k) pixels with k = (canvas height / 2) / (z·tan(fov/2)).
     aim = (-1.6, -1.1)
     box = page.locator("canvas").first.bounding_box()
     z = top_view(FieldGeometry())[2]
     k = (box["height"] / 2) / (z * math.tan(CAMERA_FOV_RAD / 2))
-    before = answer(page)
-    page.mouse.click(box["x"] + box["width"] / 2 + aim[0] * k, box["y"] + box["height"] / 2 - aim[1] * k)
-    text = wait_answer(page, ANSWER, after=before)
+    page.get_by_label("click to go", exact=True).check()  # off until the user turns it on
+    try:
+        before = answer(page)
+        page.mouse.click(box["x"] + box["width"] / 2 + aim[0] * k, box["y"] + box["height"] / 2 - aim[1] * k)
+        text = wait_answer(page, ANSWER, after=before)
+    finally:
+        page.get_by_label("click to go", exact=True).uncheck()
     match = ANSWER.search(text)
     assert match is not None, text
     x, y = float(match.group(1)), float(match.group(2))
@@ -283,7 +489,7 @@ def test_click_on_the_field_sends_blue0_to_the_clicked_point(page, watch):
 @browser
 def test_halt_button_halts_a_moving_robot(page, watch):
     before = go(page, 1.2, -0.5, 0.0)
-    wait_answer(page, "blue/0 setPosition(1.200, -0.500, h=0.000): accepted", after=before)
+    wait_answer(page, "blue/0 setPosition(1.2 m, -0.5 m, 0 rad): accepted", after=before)
     watch.wait(lambda: abs(watch.truth[ROBOT]["vel"][0]) > 0.2, what="blue/0 moving")
     before = press(page, "halt robot")
     wait_answer(page, "blue/0 halt: accepted", after=before)
@@ -296,7 +502,7 @@ def test_halt_button_halts_a_moving_robot(page, watch):
 def test_a_rejected_go_shows_the_robots_reason(page, watch):
     before = go(page, 20.0, 0.0, 0.0)
     text = wait_answer(page, "rejected", after=before)
-    assert "blue/0 setPosition(20.000, 0.000, h=0.000)" in text
+    assert "blue/0 setPosition(20 m, 0 m, 0 rad)" in text
     assert "outside the field" in text  # the robot's own words
     assert watch.states[ROBOT]["mode"] == "halted"  # it kept doing what it did
 
@@ -306,7 +512,7 @@ def test_drive_toggle_renews_set_velocity_until_switched_off(page, watch):
     page.get_by_label("speed (m/s)", exact=True).fill("0.3")
     before = answer(page)
     page.get_by_label("drive", exact=True).check()
-    wait_answer(page, "blue/0 setVelocity(0.30, angle=0.00) renewed: accepted", after=before)
+    wait_answer(page, "blue/0 setVelocity(0.3 m/s, 0 rad) renewed: accepted", after=before)
     watch.wait(lambda: watch.truth[ROBOT]["vel"][0] > 0.2, what="blue/0 driving")
     # 0.45 m at 0.3 m/s takes 1.5 s, three times the default ttl (0.5 s): only renewals keep it going.
     x0 = watch.truth[ROBOT]["pose"][0]
@@ -322,7 +528,7 @@ def test_drive_toggle_renews_set_velocity_until_switched_off(page, watch):
 def test_hide_from_vision_reaches_the_simulated_field(page, watch):
     since = len(watch.state_log)
     before = press(page, "hide from vision 1 s")
-    wait_answer(page, "blue/0 disturbance hide(duration=1.0) sent to the field", after=before)
+    wait_answer(page, "blue/0 disturbance hide(duration=1 s) sent to the field", after=before)
     # The robot's newest vision sample ages while the camera does not see it (1 s); every state
     # since the press counts (a loaded machine can show the page's answer late in the second).
     ages: list[float] = []
@@ -372,7 +578,7 @@ def test_halt_team_then_halt_all_stop_the_robots_they_name(page, watch, net):
         # Renewed by the library until "halt all" (a page on a loaded machine can take seconds to answer).
         assert other.set_velocity(0.3, -math.pi / 2).accepted
         before = go(page, -2.5, -1.0, 0.0)
-        wait_answer(page, "blue/0 setPosition(-2.500, -1.000, h=0.000): accepted", after=before)
+        wait_answer(page, "blue/0 setPosition(-2.5 m, -1 m, 0 rad): accepted", after=before)
         # Both robots under way: blue/0 on its setPosition, yellow/0 on its renewed setVelocity (on a
         # loaded machine the page can answer after blue/0 has arrived, or yellow/0 has reached the edge).
         try:
@@ -395,7 +601,7 @@ def test_halt_team_then_halt_all_stop_the_robots_they_name(page, watch, net):
 @browser
 def test_push_drag_block_and_clear_act_on_the_simulated_robot(page, watch):
     before = go(page, -1.0, 0.0, 0.0)
-    wait_answer(page, "blue/0 setPosition(-1.000, 0.000, h=0.000): accepted", after=before)
+    wait_answer(page, "blue/0 setPosition(-1 m, 0 m, 0 rad): accepted", after=before)
     watch.wait(lambda: watch.at_rest_at(ROBOT, -1.0, 0.0) and watch.states[ROBOT]["arrived"], what="blue/0 at (-1, 0)")
 
     # A push to the robot's left moves it sideways, which its wheels cannot do themselves.
@@ -419,13 +625,13 @@ def test_push_drag_block_and_clear_act_on_the_simulated_robot(page, watch):
     # A blocked left wheel while driving (along +x, from far enough back that a slow page
     # cannot let the robot reach the field's edge first).
     before = go(page, -3.5, 0.0, 0.0)
-    wait_answer(page, "blue/0 setPosition(-3.500, 0.000, h=0.000): accepted", after=before)
+    wait_answer(page, "blue/0 setPosition(-3.5 m, 0 m, 0 rad): accepted", after=before)
     watch.wait(lambda: watch.at_rest_at(ROBOT, -3.5, 0.0) and watch.states[ROBOT]["arrived"], what="blue/0 at (-3.5, 0)")
     page.get_by_label("speed (m/s)", exact=True).fill("0.3")
     page.get_by_label("drive", exact=True).check()
     watch.wait(lambda: watch.truth[ROBOT]["vel"][0] > 0.2, what="blue/0 driving")
     before = press(page, "block left wheel 1 s")
-    wait_answer(page, "blue/0 disturbance block_wheel(side=left, duration=1.0) sent to the field", after=before)
+    wait_answer(page, "blue/0 disturbance block_wheel(side=left, duration=1 s) sent to the field", after=before)
     # The controller keeps its heading, so the free wheel stops too: the robot stalls, then drives on.
     watch.wait(lambda: watch.truth[ROBOT]["vel"][0] < 0.1, what="blue/0 stalled by its blocked left wheel")
     try:

@@ -18,8 +18,9 @@ paper's Fig. 3).  Commands go through :mod:`racbot.client.api`.
 
 Modules: ``app`` (the viser server, Zenoh wiring, render thread, ``main``),
 ``commands`` (what the controls do), ``model`` (the telemetry store the
-Zenoh callbacks write), ``scene`` (drawing), ``panels`` (GUI), ``replay``
-(Fig. 3 on the live field), ``options`` (``add_view_args``).  Importing the
+Zenoh callbacks write), ``scene`` (drawing), ``panels`` (GUI), ``text``
+(numbers with their units), ``replay`` (Fig. 3 on the live field),
+``options`` (``add_view_args``).  Importing the
 package does not import viser (``Viewer`` loads it on first use); the robot
 server never imports this package.
 """

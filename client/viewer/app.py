@@ -9,7 +9,8 @@
 
 Zenoh callbacks only store; only the render thread draws, and it re-sends
 only what changed: robot poses at ``render_hz`` (default 20 Hz), dots at
-``DOTS_HZ``, tracks at ``TRACK_HZ``, panels and plots a few times a second.
+``DOTS_HZ``, tracks (the recent ones and the replays') at ``TRACK_HZ``,
+panels and plots a few times a second.
 What the controls do (every command through :mod:`racbot.client.api`,
 disturbances as ``wire.Disturb`` on ``sim/disturb``, steering by clicking)
 is :mod:`racbot.client.viewer.commands`.
@@ -98,7 +99,7 @@ class Viewer:
         self.panels = self._build_page()
         self.commands = Commands(self.field, self.telemetry, self.panels, self.geometry,
                                  lambda msg: self._disturb_pub.put(msg.encode()))
-        self.commands.connect(self.server.scene)
+        self.commands.connect(self.server)
         self._subscribe()
         self._thread = threading.Thread(target=self._render_loop, name="racbot-viewer-render", daemon=True)
         self._thread.start()
@@ -218,6 +219,9 @@ class Viewer:
             if track_due and data.track_n != seen["track"]:
                 seen["track"] = data.track_n
                 glyph.update_track(tel.track(ref))
+            if track_due and data.replay_track_n != seen["replay_track"]:
+                seen["replay_track"] = data.replay_track_n
+                glyph.update_replay_track(tel.replay_track(ref))
         tel.flush_rejections()
         answers = tel.answers_since(self._answer_n)
         if answers:
@@ -252,7 +256,7 @@ class Viewer:
                 self._glyphs[ref] = RobotGlyph(self.server.scene, ref.team, ref.id)
         for ref in [r for r in self._glyphs if r not in alive]:
             self._glyphs.pop(ref).remove()
-        self.panels.set_robots([str(r) for r in alive])
+        self.panels.set_robots(alive)
 
 # --- racbot view ------------------------------------------------------------------------------------
 

@@ -7,14 +7,17 @@ robot's reason for rejecting it) becomes the page's "last answer" line
 through :meth:`Telemetry.answer`.  Team and field halts have no single
 answer: each robot's answer (and any rejection) arrives as its event.
 
-Steering: with "click to go" checked, a click on the field sends the
-selected robot ``setPosition`` to the point where the click's ray meets the
-plane z = 0, with the heading in "click heading (rad)"; "go" sends the x, y,
+Steering: once the user checks "click to go" (it starts unchecked, so a
+stray click does nothing), a click on the field sends the selected robot
+``setPosition`` to the point where the click's ray meets the plane z = 0,
+with the heading in "click heading (rad)"; "go" sends the x, y,
 h typed in.  "drive" sends ``setVelocity(speed, angle)`` renewed by the client
 library while it stays checked (changing speed or angle re-sends it) and
 cancels the renewal when unchecked; it unchecks itself when the robot takes
-another command (a halt) or refuses one.  Only :meth:`watch_drive` touches
-viser from the render thread; the pool threads only store.
+another command (a halt) or refuses one.  "reset view" puts every page's
+camera back to the top view (``scene.configure_camera``); "clear track"
+removes the replays' tracks.  Only :meth:`watch_drive` touches viser from the
+render thread; the pool threads only store.
 """
 
 from __future__ import annotations
@@ -28,15 +31,26 @@ import viser
 from racbot.wire import codec as wire
 from racbot.client.api import Field, Outcome, Robot, RobotRef
 from racbot.client.viewer.model import Telemetry
-from racbot.client.viewer.panels import NO_ROBOT, Panels
+from racbot.client.viewer.panels import BLOCK_S, DRAG_N, DRAG_S, HIDE_S, NO_ROBOT, PUSH_NS, Panels
 from racbot.client.viewer.replay import REPLAYS, ReplayRunner
-from racbot.client.viewer.scene import FieldGeometry
+from racbot.client.viewer.scene import FieldGeometry, configure_camera
+from racbot.client.viewer.text import position_call, quantity, velocity_call
 
-PUSH_NS = 0.5  # impulse of the "push" button, to the robot's left (N·s)
-DRAG_N, DRAG_S = 1.5, 5.0  # the "cable drag" button
 DRAG_ANCHOR_BEHIND_M = 1.0  # anchor this far beyond the boundary on the robot's own side
-BLOCK_S = HIDE_S = 1.0
 COMMAND_THREADS = 4
+DISTURB_UNITS = {"duration": "s", "ix": "N·s", "iy": "N·s", "force": "N", "anchor": "m", "ratio": ""}
+DISTURB_DECIMALS = 2
+
+
+def disturb_detail(values: dict[str, Any]) -> str:
+    """A disturbance's values as the answer line writes them: ``ix=-0.24 N·s, iy=0.44 N·s``."""
+    def one(name: str, value: Any) -> str:
+        if isinstance(value, str):
+            return value
+        if isinstance(value, tuple):
+            return "(" + ", ".join(one(name, v) for v in value) + ")"
+        return quantity(value, DISTURB_UNITS[name], DISTURB_DECIMALS)
+    return ", ".join(f"{name}={one(name, value)}" for name, value in values.items())
 
 
 class Commands:
@@ -53,9 +67,10 @@ class Commands:
         self._drive_failed = False
         self._quiet_drive = False
 
-    def connect(self, scene: viser.SceneApi) -> None:
+    def connect(self, server: viser.ViserServer) -> None:
         """Wire every button, input and scene click of the page to its command."""
         p = self.panels
+        p.reset_view.on_click(lambda _e: configure_camera(server, self.geometry))
         p.go.on_click(lambda _e: self.go(p.go_x.value, p.go_y.value, p.go_h.value))
         p.drive.on_update(lambda _e: self.drive_changed())
         p.speed.on_update(lambda _e: self.drive_retune())
@@ -71,7 +86,8 @@ class Commands:
         for name, button in (("Fig. 3A", p.fig3a), ("Fig. 3B", p.fig3b), ("Fig. 3C", p.fig3c)):
             button.on_click(lambda _e, name=name: self.replay(name))
         p.replay_stop.on_click(lambda _e: self._pool.submit(self.replays.stop))
-        scene.on_click()(self.on_scene_click)
+        p.clear_track.on_click(lambda _e: self.telemetry.clear_replay_tracks())
+        server.scene.on_click()(self.on_scene_click)
 
     def close(self) -> None:
         """Stop the replay and wait for the commands in flight."""
@@ -110,7 +126,7 @@ class Commands:
         """setPosition(x, y, h) [m, m, rad] to the selected robot."""
         robot = self._robot()
         if robot is not None:
-            self._submit(f"{robot.ref} setPosition({x:.3f}, {y:.3f}, h={h:.3f})",
+            self._submit(f"{robot.ref} {position_call(x, y, h)}",
                          lambda: robot.set_position(float(x), float(y), float(h)))
 
     def on_scene_click(self, event: viser.SceneClickEvent) -> None:
@@ -151,7 +167,7 @@ class Commands:
                 self._driving = robot.ref
             else:
                 self._drive_failed = True  # the render thread unchecks "drive"
-        self._submit(f"{robot.ref} setVelocity({v:.2f}, angle={angle:.2f}) renewed",
+        self._submit(f"{robot.ref} {velocity_call(v, angle)} renewed",
                      lambda: robot.set_velocity(v, angle), started)
 
     def stop_drive(self, reason: str | None) -> None:
@@ -209,8 +225,7 @@ class Commands:
             return
         msg = wire.Disturb(kind, ref.team, ref.id, **values)
         self._publish(msg)
-        detail = ", ".join(f"{k}={v}" for k, v in values.items())
-        self.telemetry.answer(f"{ref} disturbance {kind}({detail}) sent to the field", True)
+        self.telemetry.answer(f"{ref} disturbance {kind}({disturb_detail(values)}) sent to the field", True)
 
     def push(self) -> None:
         """An impulse of PUSH_NS to the selected robot's left."""

@@ -13,6 +13,8 @@ Per robot (:class:`RobotData`):
 - ``dots``: the last ``DOTS_KEPT`` vision detections (x, y) [m].
 - ``track``: estimated positions (t [s], x, y [m]) of the last
   ``WINDOW_S``, one every ``TRACK_STEP_M`` of travel.
+- ``replay_track``: the estimated positions (x, y [m]) of the robot's last
+  replay, the whole run, kept until :meth:`Telemetry.clear_replay_tracks`.
 - ``history``: one :data:`HISTORY_COLUMNS` row per state for the plots.
 - ``events``: the robot's last events, newest last.
 
@@ -59,6 +61,9 @@ class RobotData:
     dots_n: int = 0
     track: deque[tuple[float, float, float]] = field(default_factory=deque)
     track_n: int = 0
+    replay_track: list[tuple[float, float]] = field(default_factory=list)
+    replay_track_n: int = 0
+    recording: bool = False  # a replay runs: its positions go to replay_track
     history: deque[tuple[float, ...]] = field(default_factory=lambda: deque(maxlen=_HISTORY_KEPT))
     events: deque[wire.Event] = field(default_factory=lambda: deque(maxlen=EVENTS_KEPT))
     events_n: int = 0
@@ -138,6 +143,10 @@ class Telemetry:
             while track and track[0][0] < state.t - WINDOW_S:
                 track.popleft()
                 data.track_n += 1
+            kept = data.replay_track
+            if data.recording and state.localized and (not kept or math.dist((x, y), kept[-1]) >= TRACK_STEP_M):
+                kept.append((x, y))
+                data.replay_track_n += 1
 
     def add_truth(self, truth: wire.Truth) -> None:
         with self.lock:
@@ -172,6 +181,23 @@ class Telemetry:
         with self.lock:
             self.replay = status
             self.replay_n += 1
+
+    def record_replay_track(self, ref: RobotRef, on: bool) -> None:
+        """Start the robot's replay track afresh and record into it (``on``), or stop recording (it stays)."""
+        with self.lock:
+            data = self._robot(ref)
+            if on:
+                data.replay_track.clear()
+                data.replay_track_n += 1
+            data.recording = on
+
+    def clear_replay_tracks(self) -> None:
+        """Forget every robot's replay track ("clear track"); one being recorded starts again, empty."""
+        with self.lock:
+            for data in self.robots.values():
+                if data.replay_track:
+                    data.replay_track.clear()
+                    data.replay_track_n += 1
 
     def clear_traces(self, ref: RobotRef) -> None:
         """Forget a robot's track, vision dots and plot history (a replay starts afresh)."""
@@ -219,6 +245,13 @@ class Telemetry:
         with self.lock:
             data = self.robots.get(ref)
             pts = [(x, y) for _t, x, y in data.track] if data is not None else []
+        return np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+
+    def replay_track(self, ref: RobotRef) -> np.ndarray:
+        """The positions of the robot's last replay, shape (N, 2)."""
+        with self.lock:
+            data = self.robots.get(ref)
+            pts = list(data.replay_track) if data is not None else []
         return np.asarray(pts, dtype=np.float64).reshape(-1, 2)
 
     def history(self, ref: RobotRef) -> np.ndarray:

@@ -5,12 +5,16 @@ wires to commands (``go``, ``drive``, the halts, the disturbances, the
 replays).  Its ``show_*`` methods turn stored telemetry into text and plot
 data; the render thread calls them, at most a few times a second.
 
-Robot panel: the robot chooser, the last answer line, steering (click to
-go with the heading given, go to x/y/h, speed + angle + drive toggle, halt
-robot/team/all), the robot's status and three uPlot plots of the last
-10 s (``model.WINDOW_S``): tracking error, velocities against their references, torques.
-Field panel: the robots' table, the simulated field's disturbances and the
-replays of the paper's Fig. 3.  Units on the page: m, rad, m/s, rad/s, N·m.
+Robot panel: the robot chooser (blue/0 first, else the lowest alive; a
+robot the user picks stays chosen while it lives), the last answer line,
+steering (click to go, off until checked, with the heading given; go to
+x/y/h; speed + angle + drive toggle; halt robot/team/all), the robot's status
+and three uPlot plots of the last 10 s (``model.WINDOW_S``): tracking error,
+velocities against their references, torques; the legend of the scene.
+Field panel: "reset view", the robots' table, the simulated field's
+disturbances and the replays of the paper's Fig. 3 ("clear track" removes
+their tracks).  Every number is written by :mod:`~racbot.client.viewer.text`,
+with its unit: m, rad, m/s, rad/s, N, N·s, N·m, s.
 """
 
 from __future__ import annotations
@@ -22,16 +26,24 @@ import numpy as np
 import viser
 
 from racbot.wire import codec as wire
+from racbot.client.api import RobotRef
 from racbot.client.viewer.model import HISTORY_COLUMNS, Answer, ReplayStatus
 from racbot.client.viewer.scene import COV_MAGNIFICATION
+from racbot.client.viewer.text import POSE_UNITS, VELOCITY_UNITS, quantities, quantity
 
 NO_ROBOT = "(no robot)"
 _COL = {name: i for i, name in enumerate(HISTORY_COLUMNS)}
 _PLOT_POINTS = 250  # the plots are decimated to about this many points
+# The disturbance buttons, each labelled with its size.
+PUSH_NS = 0.5  # impulse of "push", to the robot's left (N·s)
+DRAG_N, DRAG_S = 1.5, 5.0  # "cable drag"
+BLOCK_S = HIDE_S = 1.0  # "block left wheel", "hide from vision"
 
 LEGEND = (f"**Legend** — filled disc: estimated pose (team colour, dark bar = heading) · "
           f"grey ring: ground truth (simulated field) · magenta: 2σ position ellipse ×{COV_MAGNIFICATION:g} · "
-          "white dots: vision detections (last 300) · line: last 10 s of estimates · "
+          "white dots: vision samples (last 300); stray white dots away from a robot are the simulated "
+          "camera's outliers, vision samples the robot's filter rejects (\"outliers rejected\" in its status) · "
+          "line: last 10 s of estimates · red line: a replay's track, kept until \"clear track\" · "
           "orange ring: target · small cyan ring: planner reference and mode.")
 
 
@@ -52,8 +64,9 @@ def _plot(gui: viser.GuiApi, title: str, labels: Sequence[tuple[str, str, str]],
                          axes=tuple(axes), aspect=2.0, legend={"show": True})  # type: ignore[arg-type]
 
 
-def _fmt(values: Sequence[float], digits: int = 3) -> str:
-    return ", ".join(f"{v:.{digits}f}" for v in values)
+def _q(value: float, unit: str, decimals: int = 3) -> str:
+    """A live number: every place kept, so the line keeps its width."""
+    return quantity(value, unit, decimals, trim=False)
 
 
 def robot_status(state: wire.State | None, truth: wire.Truth | None, events: Sequence[wire.Event]) -> str:
@@ -61,21 +74,24 @@ def robot_status(state: wire.State | None, truth: wire.Truth | None, events: Seq
     if state is None:
         return "no state received yet"
     x, y, h = state.pose
+    ex, ey, eh = state.error
     lines = [f"**mode** `{state.mode}`" + ("" if state.localized else " · not localized")
              + (" · arrived" if state.arrived and state.mode == "position" else ""),
-             f"**pose** x {x:.3f} m, y {y:.3f} m, h {h:.3f} rad"]
+             f"**pose** x {_q(x, 'm')}, y {_q(y, 'm')}, h {_q(h, 'rad')}"]
     if state.target is not None:
-        lines.append(f"**target** {_fmt(state.target)}")
-    lines.append(f"**tracking error** (robot frame) x {state.error[0]:.4f} m, y {state.error[1]:.4f} m, "
-                 f"h {state.error[2]:.4f} rad")
+        lines.append(f"**target** {quantities(state.target, POSE_UNITS, trim=False)}")
+    lines.append(f"**tracking error** (robot frame) x {_q(ex, 'm', 4)}, y {_q(ey, 'm', 4)}, h {_q(eh, 'rad', 4)}")
     if truth is not None:
         dx, dy = x - truth.pose[0], y - truth.pose[1]
         dh = math.remainder(h - truth.pose[2], 2 * math.pi)
-        lines.append(f"**estimate − truth** {math.hypot(dx, dy) * 1000:.1f} mm, h {dh:.4f} rad")
-    lines += [f"**v, ω** {state.vel[0]:.3f} m/s, {state.vel[1]:.3f} rad/s · ref {state.ref[3]:.3f}, "
-              f"{state.ref[4]:.3f} · desired {_fmt(state.vel_desired)}",
-              f"**torques** L {state.torque[0]:.4f}, R {state.torque[1]:.4f} N·m",
-              f"**θ_v** {_fmt(state.theta_v)} · **θ_ω** {_fmt(state.theta_w)}"]
+        lines.append(f"**estimate − truth** {_q(math.hypot(dx, dy) * 1000, 'mm', 1)}, h {_q(dh, 'rad', 4)}")
+    lines += [f"**v, ω** {quantities(state.vel, VELOCITY_UNITS, trim=False)} · ref "
+              f"{quantities(state.ref[3:], VELOCITY_UNITS, trim=False)} · desired "
+              f"{quantities(state.vel_desired, VELOCITY_UNITS, trim=False)}",
+              f"**torques** L {_q(state.torque[0], 'N·m', 4)}, R {_q(state.torque[1], 'N·m', 4)}",
+              # the adaptive parameters: inertia, friction, bias (protocol.md)
+              f"**θ_v** {quantities(state.theta_v, ('kg', 'N·s/m', 'N'), trim=False)} · "
+              f"**θ_ω** {quantities(state.theta_w, ('kg·m²', 'N·m·s', 'N·m'), trim=False)}"]
     age = "—" if state.vision_age is None else f"{state.vision_age * 1000:.0f} ms"
     g = state.gating
     lines.append(f"**vision age** {age} · applied {g.get('applied', 0)} · outliers rejected {g.get('outliers', 0)}"
@@ -105,8 +121,8 @@ def field_table(rows: Sequence[tuple[str, wire.State | None]]) -> str:
         if state is None:
             out.append(f"| {name} | — | | | |")
         else:
-            x, y, h = state.pose
-            out.append(f"| {name} | {state.mode} | {x:.3f} | {y:.3f} | {h:.3f} |")
+            x, y, h = (quantity(v, trim=False) for v in state.pose)  # the units are in the header
+            out.append(f"| {name} | {state.mode} | {x} | {y} | {h} |")
     return "\n".join(out)
 
 
@@ -119,10 +135,12 @@ class Panels:
         gui.main_panel.dock_right()
         gui.main_panel.set_width(460)
         self.robot = gui.add_dropdown("robot", (NO_ROBOT,), initial_value=NO_ROBOT)
+        self._auto_robot = NO_ROBOT  # what set_robots chose; any other value is the user's pick
         self.answer = gui.add_markdown("**last answer** —")
         with gui.add_folder("Steer"):
-            self.click_go = gui.add_checkbox("click to go", True,
-                                             hint="a click on the field sends setPosition there, heading below")
+            self.click_go = gui.add_checkbox("click to go", False,
+                                             hint="when checked, a click on the field sends setPosition there, "
+                                                  "heading below")
             self.click_h = gui.add_number("click heading (rad)", 0.0, min=-math.pi, max=math.pi, step=0.01)
             self.go_x = gui.add_number("go x (m)", 0.0, step=0.01)
             self.go_y = gui.add_number("go y (m)", 0.0, step=0.01)
@@ -148,32 +166,40 @@ class Panels:
 
         field_panel = gui.add_panel()
         with field_panel.add_tab("Field"):
+            self.reset_view = gui.add_button("reset view", hint="every page's camera back to the top view")
             self.table = gui.add_markdown(field_table([]))
             with gui.add_folder("Simulated field"):
                 self.sim_note = gui.add_markdown("simulated field: not seen")
-                self.block = gui.add_button("block left wheel 1 s")
-                self.hide = gui.add_button("hide from vision 1 s")
-                self.push = gui.add_button("push 0.5 N·s")
-                self.drag = gui.add_button("cable drag 1.5 N, 5 s")
+                self.block = gui.add_button(f"block left wheel {quantity(BLOCK_S, 's')}")
+                self.hide = gui.add_button(f"hide from vision {quantity(HIDE_S, 's')}")
+                self.push = gui.add_button(f"push {quantity(PUSH_NS, 'N·s')}")
+                self.drag = gui.add_button(f"cable drag {quantity(DRAG_N, 'N')}, {quantity(DRAG_S, 's')}")
                 self.clear = gui.add_button("clear disturbances")
             with gui.add_folder("Replay (paper Fig. 3)"):
                 self.fig3a = gui.add_button("Fig. 3A", hint="setPosition to (0, 0, 0) against a 1.5 N cable")
                 self.fig3b = gui.add_button("Fig. 3B", hint="setVelocity 0.3 m/s; left wheel held twice; vision hidden 1 s")
                 self.fig3c = gui.add_button("Fig. 3C", hint="setVelocity 0.3 m/s at 0, then 1.3 rad twice, then halt")
                 self.replay_stop = gui.add_button("stop replay")
+                self.clear_track = gui.add_button("clear track", hint="remove the replays' tracks from the field")
                 self.replay_bar = gui.add_progress_bar(0.0, animated=False)
                 self.replay_text = gui.add_markdown("no replay running")
         field_panel.dock_below(gui.main_panel)
 
     # --- the render thread's updates -------------------------------------------------
 
-    def set_robots(self, names: Sequence[str]) -> None:
-        options = tuple(names) or (NO_ROBOT,)
+    def set_robots(self, alive: Sequence[RobotRef]) -> None:
+        """Offer the robots alive, blue 0..15 then yellow 0..15.
+
+        The lowest is chosen (blue/0 whenever it is alive) unless the user
+        picked another robot, which stays chosen while it is alive.
+        """
+        ordered = sorted(alive, key=lambda r: (wire.TEAMS.index(r.team), r.id))
+        options = tuple(str(r) for r in ordered) or (NO_ROBOT,)
+        picked = self.robot.value != self._auto_robot and self.robot.value in options
         if tuple(self.robot.options) != options:
-            current = self.robot.value
             self.robot.options = options
-            if current in options:
-                self.robot.value = current
+        if not picked:
+            self.robot.value = self._auto_robot = options[0]
 
     def show_answers(self, answers: Sequence[Answer]) -> None:
         if not answers:

@@ -16,7 +16,9 @@ show the same experiment:
 :class:`ReplayRunner` runs one at a time on a daemon thread: it drives the
 robot to the start (``set_position(wait=True)``), clears the robot's track
 and dots, then sends each step on time through the client library (commands)
-and ``disturb`` (``wire.Disturb`` on ``sim/disturb``).  Progress and every
+and ``disturb`` (``wire.Disturb`` on ``sim/disturb``).  From the start pose
+to the end (or a stop) the robot's path is recorded as its replay track,
+which stays on the field until the user clears it.  Progress and every
 answer go to :class:`~racbot.client.viewer.model.Telemetry`; nothing here
 touches viser.
 """
@@ -32,6 +34,7 @@ from typing import Callable
 from racbot.wire import codec as wire
 from racbot.client.api import Outcome, Robot
 from racbot.client.viewer.model import ReplayStatus, Telemetry
+from racbot.client.viewer.text import POSE_UNITS, position_call, quantities, velocity_call
 from racbot.sim.scenarios import (FIG3A_DRAG_N, FIG3A_START, FIG3B_BLOCKS, FIG3B_OCCLUSION, FIG3B_START,
                                   FIG3C_COMMANDS, FIG3C_HALT_S, FIG3C_START)
 
@@ -41,6 +44,8 @@ FIG3A_ANCHOR = (-3.0, 2.0)  # the cable's anchor in ``fig3a_setpoint``
 FIG3_SPEED_MPS = 0.3
 START_TIMEOUT_S = 20.0
 _PROGRESS_PERIOD_S = 0.2
+STEP_UNITS = {"position": POSE_UNITS, "velocity": ("m/s", "rad"), "halt": (), "block": ("s",), "hide": ("s",),
+              "drag": ("N", "m", "m", "s"), "clear": ()}
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,6 +98,11 @@ def _fig3c() -> Replay:
 REPLAYS: dict[str, Replay] = {r.name: r for r in (_fig3a(), _fig3b(), _fig3c())}
 
 
+def step_text(step: Step) -> str:
+    """How the replay's progress line writes a step: ``block 0.8 s``, ``drag 1.5 N, -3 m, 2 m, 8 s``."""
+    return f"{step.kind} {quantities(step.values, STEP_UNITS[step.kind])}".rstrip()
+
+
 class ReplayRunner:
     """Runs one replay at a time; ``disturb`` publishes a ``wire.Disturb`` to the field."""
 
@@ -140,13 +150,15 @@ class ReplayRunner:
         except Exception as exc:
             log.exception("replay %s failed", replay.name)
             self._status(replay, f"failed: {exc}", 0.0, running=False)
+        finally:
+            self.telemetry.record_replay_track(robot.ref, False)
 
     def _replay(self, replay: Replay, robot: Robot, stop: threading.Event) -> None:
         ref = robot.ref
         self.telemetry.clear_traces(ref)
         self._disturb(wire.Disturb("clear", ref.team, ref.id))
         x, y, h = replay.start
-        self._status(replay, f"driving {ref} to the start ({x:.2f}, {y:.2f}, {h:.2f})", 0.0)
+        self._status(replay, f"driving {ref} to the start ({quantities(replay.start, POSE_UNITS)})", 0.0)
         state = robot.state
         deadline = time.monotonic() + 3.0
         while state is not None and state.mode == "halting" and time.monotonic() < deadline and not stop.is_set():
@@ -157,6 +169,7 @@ class ReplayRunner:
             self._status(replay, f"could not reach the start: {outcome.reason}", 0.0, running=False)
             return
         self.telemetry.clear_traces(ref)
+        self.telemetry.record_replay_track(ref, True)
         t0 = time.monotonic()
         for step in replay.steps:
             if not self._wait_until(replay, t0, step.t_s, stop):
@@ -189,9 +202,9 @@ class ReplayRunner:
         team, rid = robot.ref
         v = step.values
         if step.kind == "position":
-            self._answer(robot, f"setPosition({v[0]:.2f}, {v[1]:.2f}, h={v[2]:.2f})", robot.set_position(*v))
+            self._answer(robot, position_call(*v), robot.set_position(*v))
         elif step.kind == "velocity":
-            self._answer(robot, f"setVelocity({v[0]:.2f}, angle={v[1]:.2f})", robot.set_velocity(v[0], v[1]))
+            self._answer(robot, velocity_call(*v), robot.set_velocity(v[0], v[1]))
         elif step.kind == "halt":
             self._answer(robot, "halt", robot.halt())
         elif step.kind == "block":
@@ -204,5 +217,4 @@ class ReplayRunner:
             self._disturb(wire.Disturb("clear", team, rid))
         else:  # pragma: no cover - the replays above use only these kinds
             raise ValueError(f"unknown replay step {step.kind!r}")
-        self.telemetry.set_replay(ReplayStatus(replay.name, f"{step.kind} {', '.join(f'{x:g}' for x in v)}",
-                                               self.telemetry.replay.fraction, True))
+        self.telemetry.set_replay(ReplayStatus(replay.name, step_text(step), self.telemetry.replay.fraction, True))

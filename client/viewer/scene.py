@@ -4,7 +4,8 @@
 :func:`draw_field` draws them once: a dark green plane, white lines, goals in
 the colour of the team defending them (blue at −x, yellow at +x).
 :func:`top_view` is the initial camera: high above the centre, looking
-straight down, +y up on the screen.
+straight down, +y up on the screen; :func:`configure_camera` makes it the
+camera of new pages and puts every open page's camera back there ("reset view").
 
 :class:`RobotGlyph` is one robot's nodes under ``/robots/<team>_<id>``:
 
@@ -14,7 +15,8 @@ straight down, +y up on the screen.
 - ``truth``: the simulated ground truth as a thin light outline;
 - ``target``: the setPosition target, an orange ring with a heading tick;
 - ``ref``: the planner's reference, a small cyan ring labelled with the mode;
-- ``dots``: the vision detections (white points); ``track``: the recent path.
+- ``dots``: the vision detections (white points); ``track``: the recent path;
+  ``replay_track``: the path of the last replay, kept until cleared (red).
 
 Every ``update_*`` sends only what moved more than a visible amount; the
 render thread calls them (never a Zenoh callback).
@@ -49,12 +51,13 @@ TARGET_RGB = (255, 140, 30)
 REF_RGB = (40, 230, 230)
 COV_RGB = (255, 60, 200)
 DOT_RGB = (255, 255, 255)
+REPLAY_TRACK_RGB = (255, 70, 70)
 BODY_RADIUS_M = 0.09
 BODY_HEIGHT_M = 0.15
 COV_MAGNIFICATION = 10.0  # the ellipse is drawn this many times its 2σ size
 CAMERA_FOV_RAD = math.radians(50.0)
-# Heights (m) that keep the flat layers from fighting: plane < lines < dots < track < body.
-_Z_LINES, _Z_DOTS, _Z_TRACK, _Z_MARK = 0.002, 0.004, 0.006, 0.008
+# Heights (m) that keep the flat layers from fighting: plane < lines < dots < tracks < marks < body.
+_Z_LINES, _Z_DOTS, _Z_TRACK, _Z_REPLAY_TRACK, _Z_MARK = 0.002, 0.004, 0.006, 0.007, 0.008
 _Z_TOP = BODY_HEIGHT_M + 0.004
 # Below these changes a node is not re-sent (smaller than a pixel at the default zoom).
 _MOVE_EPS_M, _TURN_EPS_RAD = 0.0005, math.radians(0.2)
@@ -162,11 +165,15 @@ def top_view(g: FieldGeometry, fov_rad: float = CAMERA_FOV_RAD, aspect: float = 
 
 
 def configure_camera(server: viser.ViserServer, g: FieldGeometry) -> None:
-    cam = server.initial_camera
-    cam.fov = CAMERA_FOV_RAD
-    cam.position = top_view(g)
-    cam.look_at = (0.0, 0.0, 0.0)
-    cam.up = (0.0, 1.0, 0.0)
+    """The top view: the camera every new page starts with, and now the camera of every page open."""
+    position, look_at, up = top_view(g), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0)
+    initial = server.initial_camera
+    initial.fov, initial.position, initial.look_at, initial.up = CAMERA_FOV_RAD, position, look_at, up
+    for client in server.get_clients().values():
+        cam = client.camera
+        if cam.update_timestamp == 0.0:
+            continue  # its page has not reported a camera yet: it starts at the initial one
+        cam.fov, cam.position, cam.look_at, cam.up_direction = CAMERA_FOV_RAD, position, look_at, up
 
 
 def ring_segments(radius_m: float, tolerance_m: float = RING_TOLERANCE_M, lo: int = 12, hi: int = 96) -> int:
@@ -272,13 +279,16 @@ class RobotGlyph:
                                           point_shading="flat", position=(0.0, 0.0, _Z_DOTS), visible=False)
         self.track = scene.add_line_segments(f"{root}/track", np.zeros((1, 2, 3)), TRACK_RGB[team],
                                              thickness=0.012, position=(0.0, 0.0, _Z_TRACK), visible=False)
+        self.replay_track = scene.add_line_segments(f"{root}/replay_track", np.zeros((1, 2, 3)), REPLAY_TRACK_RGB,
+                                                    thickness=0.012, position=(0.0, 0.0, _Z_REPLAY_TRACK),
+                                                    visible=False)
         self._est_pose: tuple[float, float, float] | None = None
         self._truth_pose: tuple[float, float, float] | None = None
         self._target: tuple[float, float, float] | None = None
         self._ref_pose: tuple[float, float, float] | None = None
         self._mode = ""
         self._cov_key: tuple[float, ...] | None = None
-        self.seen = {"state": 0, "truth": 0, "dots": 0, "track": 0}
+        self.seen = {"state": 0, "truth": 0, "dots": 0, "track": 0, "replay_track": 0}
 
     def remove(self) -> None:
         self._group.remove()
@@ -353,9 +363,17 @@ class RobotGlyph:
             self.dots.visible = True
 
     def update_track(self, track: np.ndarray) -> None:
-        if len(track) < 2:
-            self.track.visible = False
-            return
-        self.track.points = _segments(simplify_polyline(track, TRACK_TOLERANCE_M)).astype(np.float32)
-        if not self.track.visible:
-            self.track.visible = True
+        _draw_track(self.track, track)
+
+    def update_replay_track(self, track: np.ndarray) -> None:
+        _draw_track(self.replay_track, track)
+
+
+def _draw_track(node: viser.LineSegmentsHandle, track: np.ndarray) -> None:
+    """Show the polyline ``track`` (N, 2), simplified, in ``node``; hide the node with fewer than 2 points."""
+    if len(track) < 2:
+        node.visible = False
+        return
+    node.points = _segments(simplify_polyline(track, TRACK_TOLERANCE_M)).astype(np.float32)
+    if not node.visible:
+        node.visible = True
