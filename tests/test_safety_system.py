@@ -197,8 +197,10 @@ def test_a_robot_frozen_mid_drive_resumes_nothing_stale(net, watch):
     after = _still_for(watch, robot, 1.5)
     # The field's watchdog braked the frozen robot; back, it holds where it is: no reversal
     # towards a stale estimate, no speed beyond the limit, no stale command resumed.
-    assert max(abs(s["vel"][0]) for s in after) < 0.3
-    assert _travel(after) < 0.05
+    said = [(e["kind"], e["seq"], e["reason"][:80]) for r, e in watch.events[start:] if r == robot]
+    speeds = [round(abs(s["vel"][0]), 2) for s in after]
+    assert max(speeds) < 0.3, f"{robot} moved after the freeze: speeds {speeds}; said {said}"
+    assert _travel(after) < 0.05, f"{robot} travelled {_travel(after):.3f} m after the freeze; said {said}"
     assert watch.states[robot]["mode"] == "halted"
     assert time.monotonic() - resumed < TIMEOUT_S
 
