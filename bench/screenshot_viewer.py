@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import socket
 import subprocess
 import sys
 import threading
@@ -26,6 +25,7 @@ from pathlib import Path
 from playwright.sync_api import sync_playwright
 
 from racbot.client import NetConfig
+from racbot.wire.net import free_port
 from racbot.client.viewer import Viewer
 from racbot.client.viewer.scene import CAMERA_FOV_RAD
 
@@ -36,12 +36,6 @@ ROBOTS = (("blue", 0), ("blue", 1), ("yellow", 0), ("yellow", 1))
 TIMEOUT_S = 30.0
 PATH_CENTRE = (-0.6, 0.05)  # Fig. 3B drives from (-2, 0) along +x for 11 s at 0.3 m/s
 PATH_SPAN_M = 2.8  # the camera shows this much of the path across the canvas
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class _Process:
@@ -85,7 +79,7 @@ def _wait(predicate, timeout: float, what: str) -> None:
 
 
 def shoot(out: Path, at_s: float) -> None:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     spec = ",".join(f"{team}:{rid}" for team, rid in ROBOTS)
     procs = [_Process(["field", "--robots", spec, "--listen", endpoint], "listening on")]
     try:
