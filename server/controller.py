@@ -98,6 +98,10 @@ _VELOCITY_LEAD_MAX_M = 0.05
 # judged over at least this window (samples and ticks need not line up).
 _ENCODER_FAULT_FACTOR = 5.0
 _ENCODER_FAULT_MIN_WINDOW_S = 0.01
+# After a stall the dead-reckoned pose is this much less certain than odometry says
+# (what the wheels cannot see over the gap: a nudge, a little skid).
+_STALL_SIGMA_M = 0.02
+_STALL_SIGMA_RAD = 0.05
 # Encoder window for the wheel-speed estimate (ticks).
 _SPEED_WINDOW = 4
 # Time constant of the differentiator of the feedback correction (s).
@@ -451,9 +455,12 @@ class Controller:
         v_meas, w_meas = self._wheel_speeds()
         if stalled and self.estimator.initialized:
             # Where the travel over the gap happened is unknown: no vision frame captured in
-            # it can be placed, and the pose is only as good as dead reckoning.  Start the
-            # filter afresh here (initial_sigma_*): the next frame is taken as it comes.
-            self.estimator.reset(self.estimator.pose, now_s if gap > 0.0 else last_tick)  # (predict clamps back)
+            # it can be placed, and the pose is only as good as dead reckoning.  The history
+            # starts afresh here; fresh frames are gated against the dead-reckoned pose, its
+            # uncertainty grown by _STALL_SIGMA_*, so one stray frame cannot take the estimate
+            # (and the hold anchored on it) with it.
+            self.estimator.forget_history(now_s if gap > 0.0 else last_tick,  # (predict clamps back)
+                                          _STALL_SIGMA_M, _STALL_SIGMA_RAD)
             if self.mode is not _IDLE and self.mode is not _FAULT:
                 self._stale_since_s = now_s
 

@@ -306,6 +306,18 @@ class PoseEstimator:
         self._seed(now_s, (pose.x, pose.y, wrap_angle(pose.h), vm, 0.0, 0.0, vm, 0.0,
                            self._p.initial_sigma_rad ** 2))
 
+    def forget_history(self, now_s: float, sigma_m: float, sigma_rad: float) -> None:
+        """Keep the pose and its covariance, grown by ``sigma_*``, but start the history at ``now_s``.
+
+        After a gap (a frozen loop) frames captured in it cannot be placed: they
+        are now too late.  Fresh ones are still gated against the dead-reckoned
+        pose, so one stray frame cannot take the estimate with it (a re-seed
+        from :meth:`reset` would take the first frame as it comes).
+        """
+        x, y, h, pxx, pxy, pxh, pyy, pyh, phh = self._require_state()
+        vm, vr = sigma_m ** 2, sigma_rad ** 2
+        self._seed(now_s, (x, y, h, pxx + vm, pxy, pxh, pyy + vm, pyh, phh + vr))
+
     # --- internals -----------------------------------------------------------
     def _require_state(self) -> _State:
         if self._live is None:

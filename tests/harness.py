@@ -153,10 +153,14 @@ class Watch:
 
     def event(self, robot: str, kind: str, seq=None, since: int = 0, timeout: float = TIMEOUT_S) -> dict:
         found: list[dict] = []
+        scanned = [since]  # each check looks only at events that arrived since the last one:
+        # under a flood (10,000 answers a second) rescanning them all is quadratic and starves the callbacks
 
         def match() -> bool:
-            found[:] = [e for r, e in self.events[since:] if r == robot and e["kind"] == kind
-                        and (seq is None or e["seq"] == seq)]
+            events, start = self.events, scanned[0]
+            scanned[0] = len(events)
+            found.extend(e for r, e in events[start:] if r == robot and e["kind"] == kind
+                         and (seq is None or e["seq"] == seq))
             return bool(found)
         self.wait(match, timeout, f"{kind} event from {robot} (seq {seq})")
         return found[0]

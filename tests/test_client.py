@@ -321,10 +321,11 @@ def test_halts_reach_their_keys(fake: FakeField, field: Field) -> None:
     assert not robot.renewing  # a group halt stops this Field's renewals first
     yellow_seq = field.team("yellow").halt()
     all_seq = field.halt_all()
+    # Each key has its own subscription: wait for each (their arrival order is not the send order).
     fake.blue.wait_for(lambda: fake.blue.seqs_on(keys.all_halt()) == [all_seq])
     fake.yellow.wait_for(lambda: fake.yellow.seqs_on(keys.all_halt()) == [all_seq])
-    assert fake.blue.seqs_on(keys.team_halt("blue")) == [blue_seq]
-    assert fake.yellow.seqs_on(keys.team_halt("yellow")) == [yellow_seq]
+    fake.blue.wait_for(lambda: fake.blue.seqs_on(keys.team_halt("blue")) == [blue_seq])
+    fake.yellow.wait_for(lambda: fake.yellow.seqs_on(keys.team_halt("yellow")) == [yellow_seq])
     assert blue_seq not in [cmd.seq for cmd in fake.yellow.commands("halt")]
 
 

@@ -21,7 +21,7 @@ from racbot.wire.commands import Command, Halt, SetPosition, SetVelocity
 from racbot.server.config import (ConfigError, ControllerConfig, SafetyParams, config_from_mapping,
                                   default_config, flatten, with_changes)
 from racbot.server.controller import Controller, ControllerEvent, Mode, Snapshot
-from racbot.server.geometry import Pose
+from racbot.server.geometry import Pose, VisionPose
 from racbot.server.kinematic import OutputLimiter
 from racbot.server.planner import Planner
 from racbot.sim.camera import CameraParams
@@ -568,3 +568,28 @@ def test_the_safety_parameters_load_validated_and_are_not_changed_at_run_time():
     assert flatten(CFG)["safety.stall_s"] == CFG.safety.stall_s
     with pytest.raises(ConfigError, match="cannot change while the robot runs"):
         with_changes(CFG, {"safety.stall_s": 1.0})
+
+
+def test_after_a_stall_one_stray_frame_does_not_take_the_estimate_or_the_hold():
+    # Seen on a loaded machine: the first frame after a 2 s freeze was one of the camera's
+    # outliers (9 cm off); the filter, started afresh, took it, the hold anchored there, and
+    # once vision re-seeded the estimate the robot drove 9 cm to the stray point.
+    here = Pose(-1.9, -1.0, 0.0)
+    ctrl = Controller(CFG, initial_pose=here)
+    t = 0.0
+    for k in range(50):  # at rest, seen where it is
+        t = k * DT
+        ctrl.tick(t, (0, 0), [VisionPose(t - 0.01, here.x, here.y, here.h)] if k % 8 == 0 else [])
+    ctrl.tick(t + DT, (0, 0), commands=[SetPosition(1.5, -1.0, seq=1)])
+    t_resume = t + DT + 2.0  # the loop was frozen for 2 s
+    out = ctrl.tick(t_resume, (0, 0))
+    assert out.snapshot.mode in (Mode.HALTING, Mode.HALTED)  # the stalled setPosition was dropped
+    stray = VisionPose(t_resume + 0.5 * DT, here.x + 0.09, here.y, here.h)  # the first frame after it
+    for k in range(1, 120):  # then the camera sees the robot where it is, as before
+        t = t_resume + k * DT
+        frames = [stray] if k == 1 else [VisionPose(t - 0.01, here.x, here.y, here.h)] if k % 8 == 0 else []
+        out = ctrl.tick(t, (0, 0), frames)
+        snap = out.snapshot
+        assert abs(snap.pose.x - here.x) < 0.01, f"estimate taken by the stray frame at tick {k}: {snap.pose}"
+        assert abs(snap.reference.x - here.x) < 0.01, f"hold anchored away from the robot: {snap.reference}"
+    assert snap.mode is Mode.HALTED and abs(snap.v_desired_mps) < 0.01

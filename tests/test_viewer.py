@@ -514,7 +514,7 @@ def test_drive_toggle_renews_set_velocity_until_switched_off(page, watch):
     page.get_by_label("drive", exact=True).check()
     wait_answer(page, "blue/0 setVelocity(0.3 m/s, 0 rad) renewed: accepted", after=before)
     watch.wait(lambda: watch.truth[ROBOT]["vel"][0] > 0.2, what="blue/0 driving")
-    # 0.45 m at 0.3 m/s takes 1.5 s, three times the default ttl (0.5 s): only renewals keep it going.
+    # 0.45 m at 0.3 m/s takes 1.5 s, longer than the drive's ttl (1 s): only renewals keep it going.
     x0 = watch.truth[ROBOT]["pose"][0]
     watch.wait(lambda: watch.truth[ROBOT]["pose"][0] > x0 + 0.45, what="0.45 m driven")
     assert watch.states[ROBOT]["mode"] == "velocity" and watch.truth[ROBOT]["vel"][0] > 0.2

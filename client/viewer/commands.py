@@ -41,6 +41,11 @@ COMMAND_THREADS = 4
 DISTURB_UNITS = {"duration": "s", "ix": "N·s", "iy": "N·s", "force": "N", "anchor": "m", "ratio": ""}
 DISTURB_DECIMALS = 2
 
+# The drive toggle's setVelocity ttl: a person steering from a browser on a busy machine.  The
+# viewer renews it every ttl/3; a stall of the viewer longer than 2/3 of it lets the robot time
+# out and brake (the library's 0.5 s default is for strategies that renew from a steady loop).
+DRIVE_TTL_S = 1.0
+
 
 def disturb_detail(values: dict[str, Any]) -> str:
     """A disturbance's values as the answer line writes them: ``ix=-0.24 N·s, iy=0.44 N·s``."""
@@ -168,7 +173,7 @@ class Commands:
             else:
                 self._drive_failed = True  # the render thread unchecks "drive"
         self._submit(f"{robot.ref} {velocity_call(v, angle)} renewed",
-                     lambda: robot.set_velocity(v, angle), started)
+                     lambda: robot.set_velocity(v, angle, ttl=DRIVE_TTL_S), started)
 
     def stop_drive(self, reason: str | None) -> None:
         ref, self._drive_ref, self._driving = self._drive_ref, None, None
