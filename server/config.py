@@ -246,7 +246,10 @@ class SafetyParams:
     [``dt_min_s``, ``dt_max_periods`` control periods].  Field boundary: the
     desired speed towards an edge is limited so the robot stops, braking at
     ``d_max`` after ``boundary_lag_s`` of loop lag, with its centre
-    ``boundary_margin_m`` inside the field's outer edge.
+    ``boundary_margin_m`` inside the field's outer edge.  ``torque_hold_s``:
+    each torque the robot sends holds at most this long at the motor drivers,
+    then they let the wheels coast (a starved loop cannot keep accelerating
+    on its last torque).
     """
 
     replan_lag_m: float = 0.1
@@ -256,9 +259,11 @@ class SafetyParams:
     dt_max_periods: float = 2.0
     boundary_margin_m: float = 0.02
     boundary_lag_s: float = 0.05
+    torque_hold_s: float = 0.02
 
     def __post_init__(self) -> None:
-        _check(self, positive=("replan_lag_m", "replan_lag_rad", "stall_s", "dt_min_s", "dt_max_periods"),
+        _check(self, positive=("replan_lag_m", "replan_lag_rad", "stall_s", "dt_min_s", "dt_max_periods",
+                               "torque_hold_s"),
                non_negative=("boundary_margin_m", "boundary_lag_s"))
         if self.dt_max_periods < 1.0:
             raise ConfigError("SafetyParams.dt_max_periods must be >= 1 (a tick is one period long)")

@@ -32,6 +32,7 @@ class EncoderReading(NamedTuple):
 
 class Drive(Protocol):
     last_data_s: float | None  # the caller's clock when the drive last answered; None before it ever did
+    hold_s: float | None       # a written torque drives at most this long, then the wheels coast (None: until replaced)
 
     def read(self, now_s: float) -> EncoderReading | None:
         """The newest encoder counts, or None before the first."""

@@ -31,7 +31,9 @@ class FieldDrive:
     once a tick, for the newest sample only.
     """
 
-    def __init__(self, session: zenoh.Session, keys: wire.Keys, team: str, robot_id: int) -> None:
+    def __init__(self, session: zenoh.Session, keys: wire.Keys, team: str, robot_id: int,
+                 hold_s: float | None = None) -> None:
+        self.hold_s = hold_s  # each torque holds this long at the field's motor drivers, then they coast
         self._latest: tuple[bytes, float] | None = None
         self._reading: EncoderReading | None = None
         self._clock = RemoteClock(_ENCODER_CLOCK_WINDOW_S)
@@ -61,7 +63,8 @@ class FieldDrive:
         return self._reading
 
     def write(self, now_s: float, torque_left_nm: float, torque_right_nm: float, brake: bool = False) -> None:
-        self._pub.put(wire.Torque(time.time(), torque_left_nm, torque_right_nm, brake=brake).encode())
+        self._pub.put(wire.Torque(time.time(), torque_left_nm, torque_right_nm, brake=brake,
+                                  hold=self.hold_s).encode())
 
     def vision(self, now_s: float) -> list[VisionPose]:
         return []

@@ -175,7 +175,8 @@ class RobotNode:
             if self._own_session:
                 self.session.close()
             raise
-        factory = drive_factory or (lambda s, k: FieldDrive(s, k, team, robot_id))
+        factory = drive_factory or (lambda s, k: FieldDrive(s, k, team, robot_id,
+                                                            hold_s=config.safety.torque_hold_s))
         self.drive: Drive = factory(self.session, self.keys)
         self.drive_timeout_s = drive_timeout_s
         self.loop = RealTimeLoop(config.control_rate_hz, self._tick, clock=clock)
@@ -285,6 +286,7 @@ class RobotNode:
                     new = with_changes(self.config, changes)
                     self.controller.reconfigure(new)
                     self.config = new
+                    self.drive.hold_s = new.safety.torque_hold_s
             except (wire.DecodeError, ConfigError, ValueError) as exc:
                 reply = wire.encode_config_reply(False, flatten(self.config), str(exc))
             else:
@@ -593,7 +595,8 @@ def main(args: argparse.Namespace) -> int:
         from racbot.sim.field import SimDrive
         start = Pose(*args.start)
         t0 = time.monotonic()
-        factory = lambda s, k: SimDrive(config.robot, start, t0, seed=args.seed)  # noqa: E731
+        factory = lambda s, k: SimDrive(config.robot, start, t0, seed=args.seed,  # noqa: E731
+                                        hold_s=config.safety.torque_hold_s)
     # Zenoh callbacks run on other threads: let the control loop take the GIL back
     # within 0.5 ms instead of Python's default 5 ms.
     sys.setswitchinterval(0.0005)

@@ -267,19 +267,28 @@ class SimDrive:
     time 0 at ``t0_s``; catching up as the field does, the camera restarted
     after a skip), ``vision(now)`` hands over the frames of this robot that
     have arrived, and ``write(..., brake=True)`` holds the wheels still.
+    ``hold_s``: each written torque drives at most this long, then the wheels
+    coast until the next (the motor drivers of ``racbot field`` do the same).
     """
 
     KEY: RobotKey = ("blue", 0)  # the robot's name on its private field
 
     def __init__(self, robot: RobotParams, start: Pose, t0_s: float, camera: CameraParams | None = None,
-                 seed: int = 0, physics_rate_hz: float = 1000.0, max_catch_up_s: float = 0.05) -> None:
+                 seed: int = 0, physics_rate_hz: float = 1000.0, max_catch_up_s: float = 0.05,
+                 hold_s: float | None = None) -> None:
         self.field = FieldSim([self.KEY], {self.KEY: start}, robot_params=robot, camera_params=camera, seed=seed,
                               physics_rate_hz=physics_rate_hz, max_catch_up_s=max_catch_up_s)
         self.body = self.field.bodies[self.KEY]
         self._t0 = t0_s
+        self.hold_s = hold_s
+        self._coast_at: float | None = None  # field time the last torque stops driving
         self.last_data_s: float | None = None
 
     def read(self, now_s: float) -> EncoderReading:
+        if self._coast_at is not None and now_s - self._t0 > self._coast_at:
+            self.field.advance(self._coast_at)
+            self.field.set_torque(self.KEY, 0.0, 0.0)
+            self._coast_at = None
         self.field.advance(now_s - self._t0)
         left, right = self.field.encoder(self.KEY)
         self.last_data_s = now_s
@@ -288,8 +297,10 @@ class SimDrive:
     def write(self, now_s: float, torque_left_nm: float, torque_right_nm: float, brake: bool = False) -> None:
         if brake:
             self.field.brake(self.KEY)
+            self._coast_at = None
         else:
             self.field.set_torque(self.KEY, torque_left_nm, torque_right_nm)
+            self._coast_at = None if self.hold_s is None else now_s - self._t0 + self.hold_s
 
     def vision(self, now_s: float) -> list[VisionPose]:
         out = []

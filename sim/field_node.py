@@ -6,9 +6,10 @@
     sim/disturb ---(bounded queue)-->        |                 --> sim/<team>/<id>/truth    (50 Hz)
                                               `--------------> --> vision/<camera>          (as frames arrive)
 
-Torques hold until replaced, but the node is also the robots' motor
-drivers: a robot whose torques stop for ``torque_timeout_s`` (its process died
-or hangs) is braked to a stop, and held, until torques resume; a Torque with
+Torques hold until replaced, or for their ``hold`` when they carry one
+(then the wheels coast), but the node is also the robots' motor drivers: a
+robot whose torques stop for ``torque_timeout_s`` (its process died or
+hangs) is braked to a stop, and held, until torques resume; a Torque with
 ``brake`` set (a robot in fault) brakes and holds the same way.
 
 Its clock is ``time.time()``: sim time ``t`` is UNIX time ``t0 + t``, so
@@ -85,9 +86,9 @@ class FieldNode:
             raise ValueError(f"torque_timeout_s must be > 0 s, got {torque_timeout_s!r}")
         self._torque_timeout_s = torque_timeout_s
         # Every key present from the start: callbacks replace values, never resize the dict.
-        # (left N·m, right N·m, time.monotonic() of receipt, brake); never received: -inf.
-        self._torques: dict[RobotKey, tuple[float, float, float, bool]] = {
-            key: (0.0, 0.0, -math.inf, False) for key in self.robots}
+        # (left N·m, right N·m, time.monotonic() of receipt, brake, hold s or inf); never received: -inf.
+        self._torques: dict[RobotKey, tuple[float, float, float, bool, float]] = {
+            key: (0.0, 0.0, -math.inf, False, math.inf) for key in self.robots}
         self._trips = 0
         self._tripped: set[RobotKey] = set()  # braked by the watchdog (not merely silent since the start)
         self._disturbs: queue.Queue[wire.Disturb] = queue.Queue(maxsize=disturb_queue)
@@ -122,7 +123,8 @@ class FieldNode:
             try:
                 tq = wire.Torque.decode(sample.payload.to_bytes())
                 # One atomic store; the loop reads the newest.
-                self._torques[key] = (tq.left, tq.right, time.monotonic(), tq.brake)
+                self._torques[key] = (tq.left, tq.right, time.monotonic(), tq.brake,
+                                      math.inf if tq.hold is None else tq.hold)
             except Exception:
                 self._count_bad()
         return on_torque
@@ -204,17 +206,21 @@ class FieldNode:
                 time.sleep(max(0.0, -lag))
 
     def _apply_torques(self, now_mono: float) -> None:
-        """The motor drivers' watchdog: fresh torques drive the wheels, stale ones brake them."""
+        """The motor drivers: fresh torques drive the wheels, held ones past their ``hold`` coast, stale ones brake."""
         sim, timeout = self.sim, self._torque_timeout_s
-        for key, (left, right, received, brake) in self._torques.items():
-            if now_mono - received <= timeout:
+        for key, (left, right, received, brake, hold) in self._torques.items():
+            age = now_mono - received
+            if age <= timeout:
                 if key in self._tripped:
                     self._tripped.discard(key)
                     print(f"field: {key[0]}/{key[1]} torques resumed", file=sys.stderr, flush=True)
-                if not brake:
+                if brake:
+                    if key not in sim.braking:
+                        sim.brake(key)
+                elif age <= hold:
                     sim.set_torque(key, left, right)
-                elif key not in sim.braking:
-                    sim.brake(key)
+                else:
+                    sim.set_torque(key, 0.0, 0.0)  # held past its hold: the wheels coast
             elif key not in sim.braking:
                 sim.brake(key)
                 if received > -math.inf:

@@ -573,6 +573,14 @@ def test_brake_is_omitted_when_false():
     assert wire.Torque.decode(packed({"t": 1.0, "tau": [0.0, 0.0]})).brake is False
 
 
+def test_a_torques_hold_round_trips_and_must_be_positive():
+    assert wire.Torque.decode(wire.Torque(1.0, 0.1, 0.1, hold=0.02).encode()).hold == 0.02
+    assert wire.Torque.decode(packed({"t": 1.0, "tau": [0.0, 0.0]})).hold is None  # absent: until replaced
+    for bad in (0.0, -0.1, math.inf, "soon"):
+        with pytest.raises(wire.DecodeError, match="hold"):
+            wire.Torque.decode(packed({"t": 1.0, "tau": [0.0, 0.0], "hold": bad}))
+
+
 # --- events and states stay under their limits -----------------------------------------------------------
 
 @FUZZ

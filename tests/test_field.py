@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import argparse
 import math
-import socket
 import threading
 import time
 
 import pytest
 
 from racbot.wire import codec as wire
-from racbot.wire.net import NetConfig, command_publisher, open_session
+from racbot.wire.net import NetConfig, command_publisher, free_port, open_session
 from racbot.server.config import default_config
 from racbot.sim.camera import CameraParams
 from racbot.sim.field import FieldSim, formation, parse_robots
@@ -247,14 +246,8 @@ def test_field_args_parse():
 
 # --- one real Zenoh run on 127.0.0.1 ---------------------------------------------------------
 
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_field_node_over_zenoh():
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     keys = wire.Keys("fieldtest")
     node = FieldNode(NetConfig(listen=(endpoint,), connect=(), mode="router", prefix=keys.prefix), [B0, Y0],
                      camera_params=EXACT, seed=1)
@@ -325,3 +318,40 @@ def test_field_node_over_zenoh():
         thread.join(timeout=WAIT_S)
         node.close()
     assert not thread.is_alive()
+
+
+# --- a torque's hold: a starved robot cannot keep accelerating on its last torque ------------------
+
+def test_a_sim_drives_torque_drives_for_its_hold_then_the_wheels_coast():
+    from racbot.server.geometry import Pose
+    from racbot.sim.field import SimDrive
+
+    robot = default_config().robot
+    speeds = {}
+    for hold in (None, 0.02):
+        drive = SimDrive(robot, Pose(-2.0, 0.0, 0.0), 100.0, hold_s=hold, max_catch_up_s=1.0)
+        drive.read(100.0)
+        drive.write(100.0, robot.torque_max_nm, robot.torque_max_nm)  # full torque, then the loop stalls
+        drive.read(100.5)
+        speeds[hold] = drive.body.state.v
+    # Without a hold the last torque accelerates the robot for the whole stall; with one, only for 20 ms.
+    assert speeds[None] > 1.0
+    assert 0.0 <= speeds[0.02] < 0.25
+
+
+def test_the_field_applies_a_torque_for_its_hold_then_coasts_then_brakes():
+    node = FieldNode(NetConfig(listen=(f"tcp/127.0.0.1:{free_port()}",), connect=(), mode="router",
+                               prefix="holdtest"), [B0], camera_params=EXACT, seed=1)
+    try:
+        node._torques[B0] = (0.1, 0.1, 50.0, False, 0.02)  # arrived at t = 50 s, to hold 20 ms
+        node._apply_torques(50.01)
+        assert node.sim.torques[B0] == (0.1, 0.1) and B0 not in node.sim.braking  # driving
+        node._apply_torques(50.03)
+        assert node.sim.torques[B0] == (0.0, 0.0) and B0 not in node.sim.braking  # past its hold: coasting
+        node._apply_torques(50.0 + node._torque_timeout_s + 0.01)
+        assert B0 in node.sim.braking  # no torque for the watchdog's timeout: braked
+        node._torques[B0] = (0.1, 0.1, 60.0, False, math.inf)  # no hold: until replaced
+        node._apply_torques(60.2)
+        assert node.sim.torques[B0] == (0.1, 0.1) and B0 not in node.sim.braking
+    finally:
+        node.close()

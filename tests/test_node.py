@@ -106,6 +106,7 @@ class SilentDrive:
     """A drive that never answers (a motor board not yet powered)."""
 
     last_data_s = None
+    hold_s = None
 
     def read(self, now_s):
         return None

@@ -502,26 +502,36 @@ class Event:
 
 @dataclass(frozen=True, slots=True)
 class Torque:
-    """Robot -> field: wheel torques (N·m) to apply from now on; ``brake``: hold the wheels still instead."""
+    """Robot -> field: wheel torques (N·m) to apply from now on; ``brake``: hold the wheels still instead.
+
+    ``hold`` (s, optional): apply them at most this long after they arrive,
+    then let the wheels coast (zero torque) until the next Torque.
+    """
 
     t: float
     left: float
     right: float
     brake: bool = False
+    hold: float | None = None
 
-    FIELDS = ("t", "tau", "brake", "ver")
+    FIELDS = ("t", "tau", "brake", "hold", "ver")
 
     def encode(self) -> bytes:
         msg: dict[str, Any] = {"t": self.t, "tau": [self.left, self.right]}
         if self.brake:
             msg["brake"] = True
+        if self.hold is not None:
+            msg["hold"] = self.hold
         return pack(msg)
 
     @staticmethod
     def decode(data: bytes) -> "Torque":
         r = _Reader(unpack(data, MAX_COMMAND_BYTES), "torque", Torque.FIELDS, side="field")
         left, right = r.numbers("tau", (2,))
-        return Torque(r.number("t"), left, right, r.boolean("brake", False))
+        hold = r.number("hold", default=None)
+        if hold is not None and not hold > 0:
+            raise DecodeError(f"torque: hold must be > 0 s, got {describe(hold)}")
+        return Torque(r.number("t"), left, right, r.boolean("brake", False), hold)
 
 
 @dataclass(frozen=True, slots=True)
