@@ -334,7 +334,8 @@ def _drive(scene: Scene) -> None:
     # Renewed for longer than one ttl: more setVelocity accepted, and still driving.
     scene.watch.wait_for(lambda _: scene.count_events("accepted", "setVelocity", start) >= 4, EVENT_TIMEOUT_S,
                          "the library's renewals accepted by the robot")
-    assert speed(scene.truth(start)[-1]) > 0.8 * V_MPS
+    recent = [speed(s) for s in scene.truth(start)[-10:]]  # the last 0.2 s: one late tick may dip one sample
+    assert sorted(recent)[len(recent) // 2] > 0.8 * V_MPS, recent
 
 
 def _cut_and_stop(scene: Scene, label: str) -> tuple[float, int]:
