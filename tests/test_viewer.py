@@ -517,7 +517,9 @@ def test_drive_toggle_renews_set_velocity_until_switched_off(page, watch):
     # 0.45 m at 0.3 m/s takes 1.5 s, longer than the drive's ttl (1 s): only renewals keep it going.
     x0 = watch.truth[ROBOT]["pose"][0]
     watch.wait(lambda: watch.truth[ROBOT]["pose"][0] > x0 + 0.45, what="0.45 m driven")
-    assert watch.states[ROBOT]["mode"] == "velocity" and watch.truth[ROBOT]["vel"][0] > 0.2
+    # Still under way on the renewals (waited for: a starved tick may let one truth sample dip).
+    watch.wait(lambda: watch.states[ROBOT]["mode"] == "velocity" and watch.truth[ROBOT]["vel"][0] > 0.2,
+               what="blue/0 still driving on the renewals")
     before = answer(page)
     page.get_by_label("drive", exact=True).uncheck()
     wait_answer(page, "blue/0 drive off", after=before)
