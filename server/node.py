@@ -315,19 +315,20 @@ class RobotNode:
         their seqs are unread, so one answer per command would tell no sender
         more, and answering each would make the loop fall further behind.
         """
-        items: list[tuple[str, bytes]] = []
+        waiting: list[tuple[str, zenoh.Sample]] = []
         for _ in range(_COMMAND_CHANNEL):  # at most what waited: a flood cannot hold the tick here
             sample = self._commands.try_recv()
             if sample is None:
                 break
             name = str(sample.key_expr).rsplit("/", 1)[-1]
             if name != "halt":  # halts are taken by their own subscriber
-                items.append((name, sample.payload.to_bytes()))
+                waiting.append((name, sample))
         if self.stop.is_set():  # shutting down: braking, taking no new motion
-            dropped, items, why = items, [], "robot is shutting down: braking"
+            dropped, taken, why = waiting, [], "robot is shutting down: braking"
         else:
-            dropped, items = items[:-_INBOX], items[-_INBOX:]
+            dropped, taken = waiting[:-_INBOX], waiting[-_INBOX:]
             why = f"robot's command queue is full: the newest {_INBOX} of a tick are taken"
+        items = [(name, sample.payload.to_bytes()) for name, sample in taken]  # only these are read
         with self._lock:
             self.commands_received += len(items) + len(dropped)
             self.dropped_commands += len(dropped)

@@ -55,16 +55,12 @@ def test_an_explicit_port_that_is_taken_is_an_error_at_once(taken_port):
     assert "open http" not in demo.stdout  # nothing was started
 
 
-def test_the_default_viewer_port_moves_on_when_taken_and_says_so():
+def test_the_default_viewer_port_moves_on_when_taken_and_says_so(taken_port):
     from racbot.client.viewer.options import claim_port
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        s.listen()
-        port = s.getsockname()[1]
-        assert claim_port("127.0.0.1", port, fallback=True) != port
-        with pytest.raises(OSError, match="cannot serve"):
-            claim_port("127.0.0.1", port)
+    assert claim_port("127.0.0.1", taken_port, fallback=True) != taken_port
+    with pytest.raises(OSError, match="cannot serve"):
+        claim_port("127.0.0.1", taken_port)
 
 
 def test_a_second_field_or_demo_on_one_endpoint_says_a_field_already_runs_there():
