@@ -335,7 +335,11 @@ class Controller:
                 events.append(ControllerEvent(now_s, "rejected", command.seq, reason))
                 continue
             name = COMMAND_NAMES[type(command)]
-            self.mode = TRANSITIONS[(self._mode_for_commands(), name)]
+            was_halted = self.mode is _HALTED
+            if isinstance(command, Halt) and self.mode is _HALTING:
+                self.mode = _HALTING  # joins the brake running, whatever started it
+            else:
+                self.mode = TRANSITIONS[(self._mode_for_commands(), name)]
             self._active_seq, self._active_name = command.seq, name
             self._fault_reason = None  # fault only takes halt, which leaves it
             if isinstance(command, SetPosition):
@@ -347,6 +351,10 @@ class Controller:
                 self._timed_out = False
                 text = "halt"
             events.append(ControllerEvent(now_s, "accepted", command.seq, text))
+            if was_halted and isinstance(command, Halt):
+                # Every accepted halt is followed by a ``halted`` with its seq, here at once:
+                # a later command of the same tick must not swallow it.
+                events.append(ControllerEvent(now_s, "halted", command.seq, "already halted: holding its pose"))
             last = command
         return last
 
@@ -475,14 +483,10 @@ class Controller:
         if stalled and self.mode in _RUNNING:
             self._stall(now_s, gap, pose)
         if commands:
-            was_braking = self.mode is _HALTING and not self._timed_out
+            was_braking = self.mode is _HALTING
             command = self._answer(now_s, commands, events)
             if command is not None:
                 self._start(now_s, command, pose, v_meas, w_meas, was_braking)
-                if self.mode is _HALTED and isinstance(command, Halt):
-                    # Every accepted halt is followed by a ``halted`` with its seq, even when
-                    # there was nothing left to brake.
-                    events.append(ControllerEvent(now_s, "halted", command.seq, "already halted: holding its pose"))
 
         mode = self.mode
         if mode is _VELOCITY and self._velocity_expires_s is not None and now_s >= self._velocity_expires_s:

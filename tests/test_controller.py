@@ -89,6 +89,42 @@ def test_halt_from_rest_is_halted_at_once_and_halting_refuses_motion():
     assert out.events[0].kind == "rejected" and "halting" in out.events[0].reason
 
 
+def test_a_halt_answered_in_the_same_tick_as_a_later_command_is_still_halted():
+    # Seen under a flood: a halt reached a halted robot in the same tick as a setPosition
+    # behind it.  Both are accepted in order; the halt's own ``halted`` must not be lost.
+    ctrl = _localized()
+    _tick(ctrl, 0, commands=[Halt(seq=1)])
+    out = _tick(ctrl, 1, commands=[Halt(seq=2), SetPosition(1.0, 0.0, seq=3)])
+    assert [(e.kind, e.seq) for e in out.events] == [("accepted", 2), ("halted", 2), ("accepted", 3)]
+    assert out.snapshot.mode is Mode.POSITION
+
+
+def test_a_halt_during_a_timeout_brake_joins_it_and_is_halted_only_when_still():
+    # Braking after a setVelocity timeout, the robot still moves: a halt must not report
+    # "already halted" then; it joins the brake, whose ``halted`` carries the halt's seq.
+    ctrl = _localized()
+    ctrl.tick(0.0, _rolling(0, 0.6), commands=[SetVelocity(0.6, 0.0, seq=1, ttl_s=0.2)])
+    k = 1
+    while "timeout" not in [e.kind for e in ctrl.tick(k * DT, _rolling(k, 0.6)).events]:
+        k += 1
+    k += 1
+    out = ctrl.tick(k * DT, _rolling(k, 0.6), commands=[Halt(seq=2)])
+    assert [(e.kind, e.seq) for e in out.events] == [("accepted", 2)]
+    assert out.snapshot.mode is Mode.HALTING
+    out = ctrl.tick((k + 1) * DT, _rolling(k + 1, 0.6), commands=[SetPosition(1.0, 1.0, seq=3)])
+    assert out.events[0].kind == "rejected" and "halting" in out.events[0].reason
+    # The wheels slow to a stop; the brake ends and its halted says seq 2.
+    counts, halted = _rolling(k + 1, 0.6)[0], []
+    v = 0.6
+    for j in range(k + 2, k + 1000):
+        v = max(0.0, v - CFG.limits.d_max_mps2 * DT)
+        counts += round(v * DT / CFG.robot.metres_per_count)
+        halted = [e.seq for e in ctrl.tick(j * DT, (counts, counts)).events if e.kind == "halted"]
+        if halted:
+            break
+    assert halted == [2]
+
+
 def test_an_encoder_jump_is_a_fault_and_halt_rearms():
     ctrl = _localized()
     _tick(ctrl, 0, commands=[SetVelocity(0.5, 0.0)])

@@ -118,17 +118,19 @@ def test_floods_of_commands_never_delay_or_lose_a_halt(net, watch):
     try:
         assert flood.stdout.readline().strip() == "flooding"
         keys = [f"racbot/robot/{robot}/cmd/halt", "racbot/team/blue/cmd/halt", "racbot/cmd/halt"]
+        after = 0.0
         for key in keys * 2:
             # The flood's setPositions drive the robot (refused while it halts, accepted once halted).
-            watch.wait(lambda: watch.states[robot]["mode"] == "position" and watch.speed(robot) > 0.05,
-                       what=f"{robot} driven by the flood")
+            # Only a state newer than the last halted counts: that event overtakes states still waiting.
+            watch.wait(lambda: watch.states[robot]["t"] > after and watch.states[robot]["mode"] == "position"
+                       and watch.speed(robot) > 0.05, what=f"{robot} driven by the flood")
             start = len(watch.events)
             seq = _seq()
             watch.put(key, msgpack.packb({"seq": seq}))
             answer = watch.event(robot, "accepted", seq, since=start)
             assert answer["command"] == "halt"
             try:
-                watch.event(robot, "halted", seq, since=start)  # obeyed: braked to a stop under the flood
+                after = watch.event(robot, "halted", seq, since=start)["t"]  # obeyed: braked to a stop
             except AssertionError:
                 said = [(e["kind"], e["seq"], e["reason"][:60]) for r, e in watch.events[start:]
                         if r == robot and e.get("command") != "setPosition"]
