@@ -1,8 +1,10 @@
 """The simulated field: many robot bodies and one overhead camera, on simulated time.
 
-``FieldSim`` is the sans-clock core.  State: one :class:`RobotBody` (the
-*true* robot) and one disturbance :class:`Script` per robot key ``(team,
-id)``, the latest commanded torques (or braking, after ``brake(key)``), one
+``FieldSim`` is the sans-clock core.  State: the *true* robots, with
+``physics="ideal"`` one :class:`RobotBody` per robot key ``(team, id)``, each
+alone on its ground, or with ``physics="mujoco"`` one MuJoCo world where
+robots collide with each other and the walls (:mod:`racbot.sim.contact`);
+one disturbance :class:`Script` per robot, the latest commanded torques (or braking, after ``brake(key)``), one
 shared :class:`Camera` and the physics step count.  Inputs:
 ``set_torque(key, left, right)`` (N·m), ``brake(key)``,
 ``disturb(msg, now_s)`` and ``advance(now_s)``, which steps every body at
@@ -28,8 +30,9 @@ from typing import TYPE_CHECKING
 from racbot.server.config import FieldParams, RobotParams, default_config
 from racbot.server.drive import EncoderReading
 from racbot.server.geometry import Pose, VisionPose
-from racbot.sim.body import RobotBody
+from racbot.sim.body import NO_EFFECTS, RobotBody
 from racbot.sim.camera import Camera, CameraFrame, CameraParams
+from racbot.sim.contact import ContactParams, ContactPhysics
 from racbot.sim.disturbances import BlockedWheel, CableDrag, Push, Script, WheelSlip
 from racbot.wire.keys import MAX_ROBOT_ID, TEAMS, check_robot
 
@@ -37,6 +40,8 @@ if TYPE_CHECKING:  # the simulator needs no codec: it reads a decoded Disturb's 
     from racbot.wire.codec import Disturb
 
 RobotKey = tuple[str, int]
+
+PHYSICS = ("ideal", "mujoco")  # one RobotBody a robot; or one MuJoCo world with contacts (sim.contact)
 
 FORMATION_SPACING_M = 0.5  # between neighbours in a column, and between columns
 FORMATION_X_M = 1.5  # |x| of each team's first column
@@ -99,7 +104,8 @@ class FieldSim:
                  robot_params: RobotParams | None = None, camera_params: CameraParams | None = None,
                  scripts: Mapping[RobotKey, Script] | None = None, seed: int = 0,
                  physics_rate_hz: float = 1000.0, max_catch_up_s: float = 0.05,
-                 odometry_noise_m2pm: float = 0.0, field: FieldParams | None = None) -> None:
+                 odometry_noise_m2pm: float = 0.0, field: FieldParams | None = None,
+                 physics: str = "ideal", contact: ContactParams | None = None, mjcf: str | None = None) -> None:
         self.keys: tuple[RobotKey, ...] = tuple(robots)
         if not self.keys:
             raise ValueError("FieldSim: need at least one robot")
@@ -117,8 +123,21 @@ class FieldSim:
             if not field.contains(start[key].x, start[key].y):
                 raise ValueError(f"FieldSim: initial pose of {key} {start[key]} is off the field")
         params = robot_params or default_config().robot
-        self.bodies = {key: RobotBody.at(params, start[key], odometry_noise_m2pm=odometry_noise_m2pm,
-                                         seed=seed + 1 + i) for i, key in enumerate(self.keys)}
+        if physics not in PHYSICS:
+            raise ValueError(f"FieldSim: physics must be one of {', '.join(PHYSICS)}, got {physics!r}")
+        self.physics = physics
+        # Ideal: one RobotBody a robot, each on its own ground.  MuJoCo: one world with contacts.
+        self.bodies: dict[RobotKey, RobotBody] = {}
+        self.world: ContactPhysics | None = None
+        if physics == "mujoco":
+            self.world = ContactPhysics(self.keys, start, params, field, contact or ContactParams(),
+                                        dt_s=1.0 / physics_rate_hz, odometry_noise_m2pm=odometry_noise_m2pm,
+                                        seed=seed + 1, mjcf=mjcf)
+        elif mjcf is not None:
+            raise ValueError("FieldSim: a MuJoCo model needs physics='mujoco'")
+        else:
+            self.bodies = {key: RobotBody.at(params, start[key], odometry_noise_m2pm=odometry_noise_m2pm,
+                                             seed=seed + 1 + i) for i, key in enumerate(self.keys)}
         self.scripts = {key: Script((scripts or {}).get(key, Script()).items) for key in self.keys}
         self.camera = Camera(camera_params or CameraParams(), seed=seed)
         self.torques: dict[RobotKey, tuple[float, float]] = {key: (0.0, 0.0) for key in self.keys}
@@ -140,15 +159,13 @@ class FieldSim:
         """The time the bodies have been stepped to."""
         return self._step * self.dt_s
 
-    def _body(self, key: RobotKey) -> RobotBody:
-        try:
-            return self.bodies[key]
-        except KeyError:
-            raise ValueError(f"no robot {key} on this field (robots: {list(self.keys)})") from None
+    def _check_key(self, key: RobotKey) -> None:
+        if key not in self.scripts:
+            raise ValueError(f"no robot {key} on this field (robots: {list(self.keys)})")
 
     def set_torque(self, key: RobotKey, left_nm: float, right_nm: float) -> None:
         """Command both wheel torques of one robot from now on (the motors saturate them)."""
-        self._body(key)
+        self._check_key(key)
         if not (math.isfinite(left_nm) and math.isfinite(right_nm)):
             raise ValueError(f"set_torque {key}: torques must be finite, got {left_nm!r}, {right_nm!r}")
         self.torques[key] = (float(left_nm), float(right_nm))
@@ -156,20 +173,30 @@ class FieldSim:
 
     def brake(self, key: RobotKey) -> None:
         """Stop one robot's wheels from now on, as its motor drivers would (until the next ``set_torque``)."""
-        self._body(key)
+        self._check_key(key)
         self.braking.add(key)
 
     def encoder(self, key: RobotKey) -> tuple[int, int]:
         """Whole (left, right) encoder counts since the field started."""
-        return self._body(key).encoder_counts
+        self._check_key(key)
+        if self.world is not None:
+            return self.world.encoder_counts(self.world.index[key])
+        return self.bodies[key].encoder_counts
 
     def truth(self, key: RobotKey) -> tuple[Pose, float, float]:
         """True pose, forward speed (m/s) and yaw rate (rad/s)."""
-        body = self._body(key)
+        self._check_key(key)
+        if self.world is not None:
+            pose, v, w, _ = self.world.state(self.world.index[key])
+            return pose, v, w
+        body = self.bodies[key]
         return body.pose, body.state.v, body.state.w
 
+    def _pose(self, key: RobotKey) -> Pose:
+        return self.world.state(self.world.index[key])[0] if self.world is not None else self.bodies[key].pose
+
     def _camera_poses(self) -> dict[tuple[str, int, int], Pose]:
-        return {(team, rid, self._epoch[(team, rid)]): body.pose for (team, rid), body in self.bodies.items()}
+        return {(team, rid, self._epoch[(team, rid)]): self._pose((team, rid)) for team, rid in self.keys}
 
     def advance(self, now_s: float) -> None:
         """Step physics in whole substeps up to ``now_s``; an earlier ``now_s`` does nothing."""
@@ -180,14 +207,27 @@ class FieldSim:
             return
         skip = max(0, steps - self._max_catch_up_steps)
         dt, camera = self.dt_s, self.camera
-        items = [(body, self.scripts[key], None if key in self.braking else self.torques[key])
-                 for key, body in self.bodies.items()]
         step, next_capture = self._step, camera.next_capture_s
+        world = self.world
+        if world is None:
+            items = [(body, self.scripts[key], None if key in self.braking else self.torques[key])
+                     for key, body in self.bodies.items()]
+        else:
+            commands = [None if key in self.braking else self.torques[key] for key in self.keys]
+            scripted = [(i, self.scripts[key]) for i, key in enumerate(self.keys) if self.scripts[key].items]
         for step in range(step, step + steps - skip):
             t = step * dt
             if t >= next_capture:
                 camera.step(t, self._camera_poses())
                 next_capture = camera.next_capture_s
+            if world is not None:
+                effects = None
+                if scripted:
+                    effects = [NO_EFFECTS] * len(self.keys)
+                    for i, script in scripted:
+                        effects[i] = script.effects(t, dt, world.state(i)[0])
+                world.step(commands, effects)
+                continue
             for body, script, commanded in items:
                 torque = body.holding_torques() if commanded is None else commanded
                 if script.items:
@@ -223,7 +263,7 @@ class FieldSim:
     def disturb(self, msg: Disturb, now_s: float) -> None:
         """Start ``msg`` on its robot at ``now_s`` (or at the physics time, if that is later)."""
         key = (msg.team, msg.id)
-        self._body(key)
+        self._check_key(key)
         start = max(now_s, self.now_s)
         end = start + msg.duration
         script = self.scripts[key]

@@ -31,13 +31,15 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 from racbot.wire import codec as wire
 from racbot.wire.net import NetConfig, add_net_args, net_from_args, open_session, stream_publisher
-from racbot.server.config import RobotParams
+from racbot.server.config import RobotParams, default_config
 from racbot.server.geometry import Pose
 from racbot.sim.camera import CameraParams
-from racbot.sim.field import FieldSim, RobotKey, parse_robots
+from racbot.sim.contact import field_mjcf
+from racbot.sim.field import PHYSICS, FieldSim, RobotKey, parse_robots
 
 # The motor drivers brake after this long without a torque: 125 ticks at 500 Hz.
 # Robot processes sharing 2 cores with a field, a viewer and a browser were
@@ -68,7 +70,7 @@ class FieldNode:
                  camera_params: CameraParams | None = None, robot_params: RobotParams | None = None,
                  poses: Mapping[RobotKey, Pose] | None = None, wake_period_s: float = 0.002,
                  truth_rate_hz: float = 50.0, disturb_queue: int = 64, torque_timeout_s: float = TORQUE_TIMEOUT_S,
-                 clock: Callable[[], float] = time.time) -> None:
+                 physics: str = "ideal", mjcf: str | None = None, clock: Callable[[], float] = time.time) -> None:
         camera = dataclasses.replace(camera_params or CameraParams(), rate_hz=vision_rate_hz)
         if vision_latency_s is not None:
             camera = dataclasses.replace(camera, latency_s=vision_latency_s)
@@ -77,7 +79,8 @@ class FieldNode:
         if net.mode == "client" and not net.connect and not net.zenoh_config:
             raise ValueError("a field that only listens must be a Zenoh router or peer, not a client "
                              "(e.g. NetConfig(listen=..., connect=(), mode='router'))")
-        self.sim = FieldSim(robots, poses=poses, robot_params=robot_params, camera_params=camera, seed=seed)
+        self.sim = FieldSim(robots, poses=poses, robot_params=robot_params, camera_params=camera, seed=seed,
+                            physics=physics, mjcf=mjcf)
         self.net, self.keys = net, wire.Keys(net.prefix)
         self.robots = self.sim.keys
         self._period_s, self._truth_period_s, self._clock = wake_period_s, 1.0 / truth_rate_hz, clock
@@ -132,7 +135,7 @@ class FieldNode:
     def _on_disturb(self, sample) -> None:  # a Zenoh thread: never raise
         try:
             msg = wire.Disturb.decode(sample.payload.to_bytes())
-            if (msg.team, msg.id) not in self.sim.bodies:
+            if (msg.team, msg.id) not in self.sim.keys:
                 raise ValueError("no such robot here")
         except Exception:
             self._count_bad()
@@ -266,6 +269,14 @@ def add_field_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--torque-timeout", type=float, default=TORQUE_TIMEOUT_S, metavar="S",
                    help="brake a robot's wheels when its torques stop for this long, as a motor "
                         f"driver's watchdog would (default {TORQUE_TIMEOUT_S})")
+    p.add_argument("--physics", choices=PHYSICS, default="ideal",
+                   help="ideal: each robot alone on its ground, the controller's own equations; mujoco: one "
+                        "MuJoCo world with friction-limited wheels, robot-robot and wall contact (default ideal)")
+    p.add_argument("--write-model", metavar="FILE.xml",
+                   help="with --physics mujoco: write the MJCF model of this field to FILE.xml and exit")
+    p.add_argument("--model", metavar="FILE.xml",
+                   help="with --physics mujoco: simulate this MJCF model (e.g. one written by --write-model "
+                        "and edited) instead of the one built from the robot config")
     add_net_args(p, listen_default=True)
 
 
@@ -273,10 +284,20 @@ def main(args: argparse.Namespace) -> int:
     """Run the field until SIGINT or SIGTERM; 2 on bad arguments, 1 if the network cannot be joined."""
     try:
         robots = parse_robots(args.robots)
+        if args.write_model:
+            return _write_model(robots, args)
+        mjcf = None
+        if args.model:
+            if args.physics != "mujoco":
+                raise ValueError("--model is a MuJoCo model: add --physics mujoco")
+            try:
+                mjcf = Path(args.model).read_text()
+            except OSError as exc:
+                raise ValueError(f"cannot read {args.model}: {exc.strerror}") from None
         net = net_from_args(args, listen_default=True)
         node = FieldNode(net, robots, seed=args.seed, vision_rate_hz=args.vision_rate,
                          vision_latency_s=args.vision_latency, vision_noise_m=args.vision_noise,
-                         torque_timeout_s=args.torque_timeout)
+                         torque_timeout_s=args.torque_timeout, physics=args.physics, mjcf=mjcf)
     except ValueError as exc:  # includes ConfigError
         print(f"racbot field: {exc}", file=sys.stderr)
         return 2
@@ -297,6 +318,18 @@ def main(args: argparse.Namespace) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         node.close()
+    return 0
+
+
+def _write_model(robots: Sequence[RobotKey], args: argparse.Namespace) -> int:
+    if args.physics != "mujoco":
+        raise ValueError("--write-model writes the MuJoCo model: add --physics mujoco")
+    cfg = default_config()
+    try:
+        Path(args.write_model).write_text(field_mjcf(robots, cfg.robot, cfg.field))
+    except OSError as exc:
+        raise ValueError(f"cannot write {args.write_model}: {exc.strerror}") from None
+    print(f"field: wrote the MuJoCo model of {len(robots)} robots to {args.write_model}", file=sys.stderr)
     return 0
 
 

@@ -1,7 +1,7 @@
 """Lockstep runner: one controller against one simulated robot, on simulated time.
 
 The robot lives on a one-robot :class:`~racbot.sim.field.FieldSim` (the same
-physics and camera stepping as ``racbot field``): every ``physics_rate_hz /
+physics, ideal or MuJoCo, and camera stepping as ``racbot field``): every ``physics_rate_hz /
 control_rate_hz`` physics steps (1 kHz by default) the controller ticks with
 the encoder counts, the vision frames that have *arrived* by then and the
 commands due, and its torques drive the body until the next tick.  Nothing
@@ -76,6 +76,7 @@ class Lockstep:
     physics_rate_hz: float = 1000.0
     odometry_noise_m2pm: float = 0.0
     known_start: bool = False
+    physics: str = "ideal"  # or "mujoco": the FieldSim's physics (sim.contact)
 
     def __post_init__(self) -> None:
         ratio = self.physics_rate_hz / self.config.control_rate_hz
@@ -86,7 +87,7 @@ class Lockstep:
                               robot_params=self.true_robot or self.config.robot, camera_params=self.camera_params,
                               scripts={ROBOT_KEY: self.script}, seed=self.seed, physics_rate_hz=self.physics_rate_hz,
                               max_catch_up_s=1.0, odometry_noise_m2pm=self.odometry_noise_m2pm,
-                              field=self.config.field)
+                              field=self.config.field, physics=self.physics)
         self.controller = Controller(self.config, initial_pose=self.initial_pose if self.known_start else None)
         self._commands: list[tuple[float, Command]] = []
 
@@ -116,7 +117,8 @@ class Lockstep:
         vision_rows: list[tuple[float, float, float, float, float]] = []
         events: list[ControllerEvent] = []
         sim, controller, commands, spt = self.field, self.controller, self._commands, self._steps_per_tick
-        body = sim.bodies[ROBOT_KEY]
+        body = sim.bodies.get(ROBOT_KEY)
+        truth = BodyState()  # a MuJoCo world's robot, copied out each tick
         next_progress = 0.0
         start = round(sim.now_s / dt)
         end = start + int(round(duration_s * self.physics_rate_hz))
@@ -141,7 +143,10 @@ class Lockstep:
             if result.events:
                 events.extend(result.events)
             snap = result.snapshot
-            rows.extend(_row(t, body.state, snap))
+            if body is None:
+                pose, truth.v, truth.w = sim.truth(ROBOT_KEY)
+                truth.x, truth.y, truth.h = pose
+            rows.extend(_row(t, truth if body is None else body.state, snap))
             modes.append(_MODE_NAMES[snap.mode])
             if on_tick is not None:
                 on_tick(snap)

@@ -1,0 +1,277 @@
+"""Contact physics: every robot of the field in one MuJoCo world.
+
+The robots drive on the floor plane, so the world is planar: each robot is a
+rigid cylinder on three joints (slide x, slide y, hinge z), and MuJoCo
+resolves what the ideal model cannot, robots pushing robots and robots
+against the walls.  What the floor does to each robot is the wheel model
+here, per wheel, in the body frame (left wheel 1, right 2, half base L):
+
+- the motor follows its command with a first-order lag, saturated at
+  ``torque_max_nm``; the wheel turns with its own inertia ``J``;
+- the tyre's longitudinal force ``F_i`` is the one that keeps the wheel
+  rolling without slip this step (solved for both wheels at once, implicit,
+  so it is stable at any step), limited by friction, ``|F_i| <= mu N_i``
+  with ``N_i`` half the robot's weight: a wheel asked for more spins;
+- the lateral grip is the force that keeps the robot from sliding sideways,
+  limited by what friction each wheel has left, ``sqrt((mu N_i)^2 - F_i^2)``:
+  a push harder than that skids the robot;
+- rolling and gear losses act on the body as in the ideal model (viscous
+  ``c v`` and Coulomb ``F_c sgn v``, and their angular twins).
+
+Encoders count the wheel's turns, so a spinning or skidding wheel shows in
+them the way it does on a real robot.  Inputs, outputs and disturbances are
+those of :class:`~racbot.sim.body.RobotBody`; nothing here reads a clock or
+touches the network.  ``field_mjcf`` writes the model as MJCF text a user
+can read and edit (``racbot field --physics mujoco --write-model PATH``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from racbot.server.config import FieldParams, RobotParams
+from racbot.server.geometry import Pose, wrap_angle
+from racbot.sim.body import HOLD_TIME_S, NO_EFFECTS, Effects
+
+GRAVITY_MPS2 = 9.81
+
+
+@dataclass(frozen=True, slots=True)
+class ContactParams:
+    """What the contact model adds to the robot config (SI units)."""
+
+    wheel_friction: float = 0.8          # tyre on carpet: rubber on SSL felt is 0.7-0.9
+    wheel_inertia_kgm2: float = 1.5e-5   # one 50 mm wheel with its hub (30 g), the rotor not reflected
+    body_height_m: float = 0.15          # SSL robots are at most 0.15 m tall
+    body_friction: float = 0.3           # robot against robot or wall
+    wall_height_m: float = 0.1           # SSL field walls
+    wall_thickness_m: float = 0.05
+    contact_time_constant_s: float = 0.004  # MuJoCo solref: stiff, but at least 2 physics steps
+
+    def __post_init__(self) -> None:
+        for name in ("wheel_friction", "wheel_inertia_kgm2", "body_height_m", "wall_height_m",
+                     "wall_thickness_m", "contact_time_constant_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"ContactParams.{name} must be finite and > 0, got {value!r}")
+        if not (math.isfinite(self.body_friction) and self.body_friction >= 0):
+            raise ValueError(f"ContactParams.body_friction must be finite and >= 0, got {self.body_friction!r}")
+
+
+def robot_name(key: tuple[str, int]) -> str:
+    return f"{key[0]}_{key[1]}"
+
+
+def field_mjcf(keys: Sequence[tuple[str, int]], robot: RobotParams, field: FieldParams,
+               params: ContactParams = ContactParams(), dt_s: float = 0.001) -> str:
+    """The MJCF model of the field's walls and ``keys``' robots (each at the origin: poses are joint positions)."""
+    half_x = field.length_m / 2 + field.boundary_m
+    half_y = field.width_m / 2 + field.boundary_m
+    t, hw = params.wall_thickness_m / 2, params.wall_height_m / 2
+    solref = f"{params.contact_time_constant_s:g} 1"
+    walls = [("wall_east", half_x + t, 0.0, t, half_y + 2 * t), ("wall_west", -half_x - t, 0.0, t, half_y + 2 * t),
+             ("wall_north", 0.0, half_y + t, half_x + 2 * t, t), ("wall_south", 0.0, -half_y - t, half_x + 2 * t, t)]
+    lines = [
+        '<mujoco model="racbot field">',
+        "  <!-- Written by racbot.sim.contact.field_mjcf from the robot config and the field geometry.",
+        "       Planar: each robot slides in x, y and turns about z; the wheel and tyre model acts",
+        "       through qfrc_applied (see racbot/sim/contact.py).  SI units. -->",
+        f'  <option timestep="{dt_s:g}" gravity="0 0 0" integrator="implicitfast"/>',
+        f'  <default><geom solref="{solref}" friction="{params.body_friction:g} 0.005 0.0001"/></default>',
+        "  <worldbody>",
+        f'    <geom name="floor" type="plane" size="{half_x + 1:g} {half_y + 1:g} 0.1" contype="0" conaffinity="0"/>',
+    ]
+    for name, x, y, sx, sy in walls:
+        lines.append(f'    <geom name="{name}" type="box" pos="{x:g} {y:g} {hw:g}" size="{sx:g} {sy:g} {hw:g}"/>')
+    r, hh = robot.body_radius_m, params.body_height_m / 2
+    for key in keys:
+        n = robot_name(key)
+        lines += [
+            f'    <body name="{n}" pos="0 0 {hh:g}">',
+            f'      <joint name="{n}_x" type="slide" axis="1 0 0"/>',
+            f'      <joint name="{n}_y" type="slide" axis="0 1 0"/>',
+            f'      <joint name="{n}_h" type="hinge" axis="0 0 1"/>',
+            f'      <inertial pos="0 0 0" mass="{robot.mass_kg:g}" '
+            f'diaginertia="{robot.inertia_kgm2:g} {robot.inertia_kgm2:g} {robot.inertia_kgm2:g}"/>',
+            f'      <geom name="{n}_body" type="cylinder" size="{r:g} {hh:g}" mass="0"/>',
+            "    </body>",
+        ]
+    lines += ["  </worldbody>", "</mujoco>", ""]
+    return "\n".join(lines)
+
+
+class ContactPhysics:
+    """Every robot in one MuJoCo world, stepped together.
+
+    ``step(dt, commands, effects)``: ``commands[i]`` is robot ``i``'s (left,
+    right) torque command (N·m) or None to hold its wheels (the motor
+    driver's brake); ``effects[i]`` its disturbances this step.  Robots are
+    indexed in ``keys`` order; ``index[key]`` maps.
+    """
+
+    def __init__(self, keys: Sequence[tuple[str, int]], poses: Mapping[tuple[str, int], Pose],
+                 robot: RobotParams, field: FieldParams, params: ContactParams = ContactParams(),
+                 dt_s: float = 0.001, odometry_noise_m2pm: float = 0.0, seed: int = 0,
+                 mjcf: str | None = None) -> None:
+        import mujoco  # only the contact physics needs it
+
+        self._mj = mujoco
+        self.keys = tuple(keys)
+        self.index = {key: i for i, key in enumerate(self.keys)}
+        self.robot, self.params, self.dt_s = robot, params, dt_s
+        self.mjcf = field_mjcf(self.keys, robot, field, params, dt_s) if mjcf is None else mjcf
+        try:
+            self.model = mujoco.MjModel.from_xml_string(self.mjcf)
+        except ValueError as exc:  # MuJoCo's XML and model errors
+            raise ValueError(f"the MuJoCo model does not load: {exc}") from None
+        if not math.isclose(self.model.opt.timestep, dt_s):
+            raise ValueError(f"the MuJoCo model's timestep is {self.model.opt.timestep:g} s; "
+                             f"the field steps at {dt_s:g} s")
+        self.data = mujoco.MjData(self.model)
+        n = len(self.keys)
+        self._qpos, self._dof = np.zeros(n, dtype=int), np.zeros(n, dtype=int)
+        for i, key in enumerate(self.keys):
+            name = robot_name(key)
+            try:
+                ids = [self.model.joint(f"{name}_{axis}").id for axis in "xyh"]
+            except KeyError:
+                raise ValueError(f"the MuJoCo model has no joints {name}_x, {name}_y, {name}_h for robot "
+                                 f"{key[0]}/{key[1]} (write a model for these robots with --write-model)") from None
+            adr = [self.model.jnt_dofadr[j] for j in ids]
+            if adr != [adr[0], adr[0] + 1, adr[0] + 2] or [self.model.jnt_qposadr[j] for j in ids] != [
+                    self.model.jnt_qposadr[ids[0]] + k for k in range(3)]:
+                raise ValueError(f"the MuJoCo model's joints of {name} must be slide x, slide y, hinge z, in order")
+            self._qpos[i], self._dof[i] = self.model.jnt_qposadr[ids[0]], adr[0]
+        for i, key in enumerate(self.keys):
+            p = poses[key]
+            self.data.qpos[self._qpos[i]:self._qpos[i] + 3] = (p.x, p.y, p.h)
+        mujoco.mj_forward(self.model, self.data)
+        self.torque = np.zeros((n, 2))       # motor torques after the lag, N·m
+        self.wheel_speed = np.zeros((n, 2))  # rad/s
+        self.wheel_angle = np.zeros((n, 2))  # rad, as the encoders see it
+        self._noise = odometry_noise_m2pm
+        self._rng = np.random.default_rng(seed)
+        tau = robot.motor_time_constant_s
+        self._lag = 1.0 if tau == 0 else 1.0 - math.exp(-dt_s / tau)
+        self._grip = np.full((n, 2), params.wheel_friction * robot.mass_kg * GRAVITY_MPS2 / 2)  # mu N per wheel
+        R, L, J = robot.wheel_radius_m, robot.half_base_m, params.wheel_inertia_kgm2
+        m, inertia = robot.mass_kg, robot.inertia_kgm2
+        # How a wheel's slip speed answers its own force (the wheel and the body both give way)
+        # and the other wheel's (through the body's turn): the 2x2 no-slip system, per unit force.
+        self._a = R * R / J + 1.0 / m + L * L / inertia
+        self._b = 1.0 / m - L * L / inertia
+
+    # -- what the field reads ------------------------------------------------------------
+
+    def state(self, i: int) -> tuple[Pose, float, float, float]:
+        """Robot ``i``'s true pose, forward speed, yaw rate and sideways (skid) speed."""
+        a, d = self._qpos[i], self._dof[i]
+        x, y, h = self.data.qpos[a:a + 3]
+        vx, vy, w = self.data.qvel[d:d + 3]
+        c, s = math.cos(h), math.sin(h)
+        return Pose(float(x), float(y), wrap_angle(float(h))), float(vx * c + vy * s), float(w), float(-vx * s + vy * c)
+
+    def encoder_counts(self, i: int) -> tuple[int, int]:
+        scale = self.robot.encoder_counts_per_rev / (2 * math.pi)
+        left, right = self.wheel_angle[i]
+        return math.floor(left * scale), math.floor(right * scale)
+
+    def contacts(self) -> list[tuple[str, str]]:
+        """The pairs of geoms touching now (names), e.g. ``("blue_0_body", "wall_east")``."""
+        m, d = self.model, self.data
+        return [(m.geom(d.contact[k].geom1).name, m.geom(d.contact[k].geom2).name) for k in range(d.ncon)]
+
+    # -- one step ------------------------------------------------------------------------
+
+    def step(self, commands: Sequence[tuple[float, float] | None],
+             effects: Sequence[Effects] | None = None) -> None:
+        robot, dt = self.robot, self.dt_s
+        R, L, J, lim = robot.wheel_radius_m, robot.half_base_m, self.params.wheel_inertia_kgm2, robot.torque_max_nm
+        m, inertia = robot.mass_kg, robot.inertia_kgm2
+        qpos, qvel = self.data.qpos, self.data.qvel
+        h = qpos[self._qpos + 2]
+        vx, vy, w = qvel[self._dof], qvel[self._dof + 1], qvel[self._dof + 2]
+        c, s = np.cos(h), np.sin(h)
+        v = vx * c + vy * s
+        u = -vx * s + vy * c
+        ground = np.stack([v - L * w, v + L * w], axis=1)  # each wheel's contact point, forward speed
+
+        # Motors: the command (or the driver's hold on the wheel speed), lagged and saturated.
+        hold_gain = R * R * 0.5 * m / HOLD_TIME_S
+        cmd = np.empty_like(self.torque)
+        for i, command in enumerate(commands):
+            cmd[i] = (-hold_gain * self.wheel_speed[i]) if command is None else command
+        np.clip(cmd, -lim, lim, out=cmd)
+        self.torque += (cmd - self.torque) * self._lag
+
+        grip = self._grip
+        blocked = np.zeros_like(self.torque, dtype=bool)
+        force_ext = np.zeros((len(self.keys), 3))  # world Fx, Fy, Mz from disturbances
+        if effects is not None:
+            grip = grip.copy()
+            for i, e in enumerate(effects):
+                if e is NO_EFFECTS:
+                    continue
+                blocked[i] = (e.blocked_left, e.blocked_right)
+                grip[i] *= (1.0 - e.slip_left, 1.0 - e.slip_right)
+                ix, iy = e.impulse_world_ns
+                fx, fy = e.force_world_n
+                force_ext[i] = (fx + ix / dt, fy + iy / dt, e.angular_impulse_nms / dt)
+
+        # Tyres: the forces that stop both wheels slipping this step, solved together,
+        # then limited by friction.  A blocked wheel does not turn: its force is the
+        # ground's drag on a locked wheel.
+        omega = np.where(blocked, 0.0, self.wheel_speed)
+        slip = R * omega - ground  # m/s
+        drive = np.where(blocked, 0.0, R * self.torque / J)  # the motor's push on the slip, per second
+        rhs = slip / dt + drive
+        a = np.where(blocked, self._a - R * R / J, self._a)  # a locked wheel gives no way itself
+        b = self._b
+        det = a[:, 0] * a[:, 1] - b * b
+        f_left = (rhs[:, 0] * a[:, 1] - b * rhs[:, 1]) / det
+        f_right = (a[:, 0] * rhs[:, 1] - b * rhs[:, 0]) / det
+        force = np.stack([f_left, f_right], axis=1)
+        limited = np.clip(force, -grip, grip)
+        # One wheel at its limit: the other's no-slip force given that one (then its own limit).
+        redo = limited != force
+        only = redo[:, 0] ^ redo[:, 1]
+        if only.any():
+            other = np.where(redo[:, 0], 1, 0)
+            rows = np.nonzero(only)[0]
+            for i in rows:
+                k = other[i]
+                j = 1 - k
+                force[i, k] = (rhs[i, k] - b * limited[i, j]) / a[i, k]
+            limited = np.clip(force, -grip, grip)
+        force = limited
+
+        # Wheels turn with what the motor gives and the ground takes.
+        spin = np.where(blocked, 0.0, self.wheel_speed + dt * (self.torque - force * R) / J)
+        travel = spin * dt
+        self.wheel_speed = spin
+        self.wheel_angle += travel
+        if self._noise > 0.0:
+            self.wheel_angle += (math.sqrt(self._noise) * np.sqrt(np.abs(travel * R))
+                                 * self._rng.standard_normal(travel.shape) / R)
+
+        # Sideways: the grip that keeps the robot on its wheels' line (u' = F/m - v w), limited
+        # by the friction the wheels have left after driving.
+        lateral_need = m * (-u / dt + v * w) - (-force_ext[:, 0] * s + force_ext[:, 1] * c)
+        left_over = np.sqrt(np.maximum(grip * grip - force * force, 0.0)).sum(axis=1)
+        lateral = np.clip(lateral_need, -left_over, left_over)
+
+        # Rolling and gear losses, as in the ideal model (Coulomb friction never reverses motion).
+        longitudinal = force.sum(axis=1) - robot.viscous_linear_nspm * v
+        moment = L * (force[:, 1] - force[:, 0]) - robot.viscous_angular_nmsprad * w
+        longitudinal -= np.sign(v) * np.minimum(robot.coulomb_force_n, np.abs(v) * m / dt)
+        moment -= np.sign(w) * np.minimum(robot.coulomb_moment_nm, np.abs(w) * inertia / dt)
+
+        applied = self.data.qfrc_applied
+        applied[self._dof] = longitudinal * c - lateral * s + force_ext[:, 0]
+        applied[self._dof + 1] = longitudinal * s + lateral * c + force_ext[:, 1]
+        applied[self._dof + 2] = moment + force_ext[:, 2]
+        self._mj.mj_step(self.model, self.data)
