@@ -102,6 +102,7 @@ _ENCODER_FAULT_MIN_WINDOW_S = 0.01
 # (what the wheels cannot see over the gap: a nudge, a little skid).
 _STALL_SIGMA_M = 0.02
 _STALL_SIGMA_RAD = 0.05
+_STALE_SETTLED_FRAMES = 10  # after a stall, fresh frames in a row through the gate before the hold is fixed
 # Encoder window for the wheel-speed estimate (ticks).
 _SPEED_WINDOW = 4
 # Time constant of the differentiator of the feedback correction (s).
@@ -158,7 +159,7 @@ class TickResult(NamedTuple):
     torque_right_nm: float
     snapshot: Snapshot
     events: tuple[ControllerEvent, ...]
-    brake: bool = False  # the drive must hold the wheels still (in fault; the torques are 0 then)
+    brake: bool = False  # the drive must hold the wheels still (in fault, or just after a stall; torques 0)
 
 
 def _channel_params(cfg: ControllerConfig, angular: bool) -> ChannelParams:
@@ -204,6 +205,8 @@ class Controller:
         self._anchor_pending = False          # a brake waits for a fresh wheel-speed measurement
         self._anchor_after_s = -math.inf      # ... from encoder samples taken after this time
         self._stale_since_s: float | None = None  # after a stall: re-anchor the hold on fresh vision
+        self._stale_seen = (0, 0)  # the estimator's (frames applied, outliers + resets) when last looked at
+        self._stale_run = 0        # fresh frames applied in a row since the stall
         self._fault_reason: str | None = None
         self._replans = 0
         self._derive()
@@ -471,6 +474,9 @@ class Controller:
                                           _STALL_SIGMA_M, _STALL_SIGMA_RAD)
             if self.mode is not _IDLE and self.mode is not _FAULT:
                 self._stale_since_s = now_s
+                stats = self.estimator.stats
+                self._stale_seen = (stats.frames_applied, stats.outliers_rejected + stats.resets)
+                self._stale_run = 0
 
         for meas in vision:
             self.estimator.add_vision(now_s, meas)
@@ -498,11 +504,22 @@ class Controller:
             self._anchor_pending = False
             self._brake(now_s, pose, v_meas, w_meas, self._halt_reason)
         if self._stale_since_s is not None and not self._anchor_pending:
-            seen = self.estimator.stats.last_vision_capture_s
-            if seen is not None and seen >= self._stale_since_s:  # the first fresh frame is in
-                self._stale_since_s = None
-                if mode is _HALTING or mode is _HALTED:
-                    self._brake(now_s, pose, v_meas, w_meas, self._halt_reason)
+            # After a stall the dead-reckoned pose is corrected by fresh vision, maybe by
+            # centimetres (or re-seeded, if the frames fail its gate): a correction is not a
+            # place to drive to.  Each one moves the hold to the corrected pose, until
+            # _STALE_SETTLED_FRAMES fresh frames in a row have passed the gate.
+            stats = self.estimator.stats
+            applied, doubted = stats.frames_applied, stats.outliers_rejected + stats.resets
+            last_applied, last_doubted = self._stale_seen
+            if applied != last_applied or doubted != last_doubted:
+                self._stale_seen = (applied, doubted)
+                seen = stats.last_vision_capture_s
+                if seen is not None and seen >= self._stale_since_s:
+                    self._stale_run = 0 if doubted != last_doubted else self._stale_run + applied - last_applied
+                    if mode is _HALTING or mode is _HALTED:
+                        self._brake(now_s, pose, v_meas, w_meas, self._halt_reason)
+                    if self._stale_run >= _STALE_SETTLED_FRAMES:
+                        self._stale_since_s = None
         if mode is _VELOCITY:
             self.planner.limit_lead(pose, _VELOCITY_LEAD_MAX_M)
         ref = self.planner.sample(now_s) if self._held else None
@@ -522,7 +539,9 @@ class Controller:
             events.append(ControllerEvent(now_s, "halted", self._active_seq, self._halt_reason))
             self._halt_reason = _HALTED_REASON
 
-        if ref is None or self.mode in _INACTIVE:
+        if ref is None or self.mode in _INACTIVE or self._anchor_pending:
+            # Waiting for a fresh wheel-speed measurement after a stall, the reference is
+            # anchored on a pose the encoders have not caught up with: hold the wheels.
             return self._idle_result(now_s, pose, ref, v_meas, w_meas, events)
 
         error = pose_error(pose, ref.pose())
@@ -627,7 +646,7 @@ class Controller:
         if ref is None:
             ref = Reference(pose.x, pose.y, pose.h, 0.0, 0.0, 0.0, 0.0)
         snap = self._snapshot(now_s, pose, ref, Pose(0.0, 0.0, 0.0), v, w, 0.0, 0.0, 0.0, 0.0, 1.0, False)
-        return TickResult(0.0, 0.0, snap, tuple(events), self.mode is _FAULT)
+        return TickResult(0.0, 0.0, snap, tuple(events), self.mode is _FAULT or self._anchor_pending)
 
     def _snapshot(self, now_s: float, pose: Pose, ref: Reference, error: Pose, v: float, w: float,
                   v_d: float, w_d: float, tau_l: float, tau_r: float, scale: float, terminal: bool) -> Snapshot:

@@ -20,7 +20,7 @@ import pytest
 from racbot.wire.commands import Command, Halt, SetPosition, SetVelocity
 from racbot.server.config import (ConfigError, ControllerConfig, SafetyParams, config_from_mapping,
                                   default_config, flatten, with_changes)
-from racbot.server.controller import Controller, ControllerEvent, Mode, Snapshot
+from racbot.server.controller import _SPEED_WINDOW, Controller, ControllerEvent, Mode, Snapshot
 from racbot.server.geometry import Pose, VisionPose
 from racbot.server.kinematic import OutputLimiter
 from racbot.server.planner import Planner
@@ -593,3 +593,59 @@ def test_after_a_stall_one_stray_frame_does_not_take_the_estimate_or_the_hold():
         assert abs(snap.pose.x - here.x) < 0.01, f"estimate taken by the stray frame at tick {k}: {snap.pose}"
         assert abs(snap.reference.x - here.x) < 0.01, f"hold anchored away from the robot: {snap.reference}"
     assert snap.mode is Mode.HALTED and abs(snap.v_desired_mps) < 0.01
+
+
+def test_after_a_stall_a_stray_frame_then_a_reseed_never_make_the_robot_drive():
+    # Seen beside a running demo: after a 2 s freeze one of the camera's outliers, 6 cm off,
+    # passed the gate (the stall grows the uncertainty to 2 cm) and the hold was fixed there;
+    # the true frames after it failed the gate until the filter re-seeded on them, and the
+    # robot then drove the 6 cm to the stray point.  While the estimate is being corrected
+    # after a stall, each correction moves the hold with it: the robot stays where it is.
+    here = Pose(-2.2, -1.0, 0.0)
+    ctrl = Controller(CFG, initial_pose=here)
+    t = 0.0
+    for k in range(50):
+        t = k * DT
+        ctrl.tick(t, (0, 0), [VisionPose(t - 0.01, here.x, here.y, here.h)] if k % 8 == 0 else [])
+    ctrl.tick(t + DT, (0, 0), commands=[SetPosition(1.5, -1.0, seq=1)])
+    t_resume = t + DT + 2.0
+    ctrl.tick(t_resume, (0, 0))
+    stray = VisionPose(t_resume + 0.5 * DT, here.x + 0.06, here.y, here.h)
+    worst = 0.0
+    for k in range(1, 800):  # 1.6 s: 30 rejected frames (0.5 s at 60 Hz), the re-seed, then settling
+        t = t_resume + k * DT
+        frames = [stray] if k == 1 else [VisionPose(t - 0.01, here.x, here.y, here.h)] if k % 8 == 0 else []
+        snap = ctrl.tick(t, (0, 0), frames).snapshot
+        worst = max(worst, abs(snap.v_desired_mps))
+    assert ctrl.estimator.stats.resets >= 1  # the scenario happened: the filter re-seeded on the true frames
+    assert worst < 0.02, f"the robot was asked to drive {worst:.3f} m/s after the stall"
+    assert snap.mode is Mode.HALTED and abs(snap.reference.x - here.x) < 0.005 and abs(snap.pose.x - here.x) < 0.005
+
+
+def test_after_a_stall_the_wheels_are_held_until_the_encoders_have_caught_up():
+    # Back from a freeze, the first ticks still see the encoder count from before it (the
+    # newest sample is on its way), then the travel over the freeze at once: the hold must
+    # not be chased from the stale count (the robot reversed at 0.3 m/s beside a demo).
+    here = Pose(-2.2, -1.0, 0.0)
+    ctrl = Controller(CFG, initial_pose=here)
+    per_tick = round(0.5 * DT / CFG.robot.metres_per_count)  # 0.5 m/s
+    counts = 0
+    t = 0.0
+    for k in range(300):
+        t = k * DT
+        counts += per_tick if k > 0 else 0
+        ctrl.tick(t, (counts, counts), commands=[SetVelocity(0.5, 0.0, seq=1)] if k == 0 else ())
+    t_frozen, t_resume = t, t + 2.0
+    out = ctrl.tick(t_resume, (counts, counts), encoder_time_s=t_frozen)  # stale count: nothing measured yet
+    assert out.brake and out.torque_left_nm == out.torque_right_nm == 0.0
+    travel = round(0.1 / CFG.robot.metres_per_count)  # it coasted 10 cm while frozen, then stopped
+    counts += travel
+    out = ctrl.tick(t_resume + DT, (counts, counts))
+    assert out.brake  # one fresh sample measures no speed yet
+    for k in range(2, 200):
+        out = ctrl.tick(t_resume + k * DT, (counts, counts))
+        assert out.snapshot.mode is not Mode.FAULT
+        assert not out.brake or k <= _SPEED_WINDOW + 2  # held while the window measures afresh
+        assert out.snapshot.v_desired_mps > -0.01, f"reversing at tick {k}: {out.snapshot.v_desired_mps}"
+    assert out.snapshot.mode is Mode.HALTED
+    assert abs(out.snapshot.reference.x - out.snapshot.pose.x) < 0.005
