@@ -211,9 +211,13 @@ class FieldParams:
     length_m: float = 9.0
     width_m: float = 6.0
     boundary_m: float = 0.3
+    goal_width_m: float = 1.0   # inside the posts (SSL division B; A: 1.8)
+    goal_depth_m: float = 0.18  # from the goal line to the back wall's inner face
 
     def __post_init__(self) -> None:
-        _check(self, positive=("length_m", "width_m"), non_negative=("boundary_m",))
+        _check(self, positive=("length_m", "width_m", "goal_width_m", "goal_depth_m"), non_negative=("boundary_m",))
+        if self.goal_width_m >= self.width_m:
+            raise ConfigError(f"FieldParams: the goal ({self.goal_width_m} m) must be narrower than the field")
 
     def contains(self, x_m: float, y_m: float) -> bool:
         """Whether a point lies on the field, its boundary strip included."""

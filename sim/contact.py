@@ -38,6 +38,9 @@ from racbot.server.geometry import Pose, wrap_angle
 from racbot.sim.body import HOLD_TIME_S, NO_EFFECTS, Effects
 
 GRAVITY_MPS2 = 9.81
+GOAL_WALL_M = 0.02    # SSL goal walls: 20 mm thick,
+GOAL_HEIGHT_M = 0.16  # 160 mm high
+BOUNCE_MPS = 0.02     # a change in the ball's velocity beyond its own deceleration: it hit something
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,13 +65,67 @@ class ContactParams:
             raise ValueError(f"ContactParams.body_friction must be finite and >= 0, got {self.body_friction!r}")
 
 
+@dataclass(frozen=True, slots=True)
+class BallParams:
+    """The SSL ball (an orange golf ball) and how it slows down on the carpet.
+
+    Deceleration follows SSL-Vision's ``straight_two_phase`` model: after a
+    kick or a bounce at speed ``v0`` the ball slides at ``acc_slide_mps2``
+    until its speed is ``k_switch * v0``, then rolls at ``acc_roll_mps2``
+    (both negative).  Defaults: the values a real SSL field's vision
+    publishes (-3.0 m/s², -0.26 m/s², 0.64).  ``restitution``: the speed
+    kept, normal to the surface, bouncing off a wall or a robot.
+    """
+
+    radius_m: float = 0.0215
+    mass_kg: float = 0.046
+    acc_slide_mps2: float = -3.0
+    acc_roll_mps2: float = -0.26
+    k_switch: float = 0.64
+    restitution: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("radius_m", "mass_kg"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"BallParams.{name} must be finite and > 0, got {getattr(self, name)!r}")
+        for name in ("acc_slide_mps2", "acc_roll_mps2"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) < 0):
+                raise ValueError(f"BallParams.{name} must be finite and < 0 (a deceleration), "
+                                 f"got {getattr(self, name)!r}")
+        if not 0 < self.k_switch < 1:
+            raise ValueError(f"BallParams.k_switch must lie in (0, 1), got {self.k_switch!r}")
+        if not 0 < self.restitution < 1:
+            raise ValueError(f"BallParams.restitution must lie in (0, 1), got {self.restitution!r}")
+
+    @property
+    def damping_ratio(self) -> float:
+        """MuJoCo's contact damping ratio that keeps ``restitution`` of the normal speed."""
+        log_e = math.log(self.restitution)
+        return -log_e / math.sqrt(math.pi ** 2 + log_e ** 2)
+
+
+def two_phase(v0_mps: float, t_s: float, ball: BallParams = BallParams()) -> tuple[float, float]:
+    """Distance (m) and speed (m/s) ``t_s`` after a ball left at ``v0_mps``: the analytic two-phase curve."""
+    a1, a2 = ball.acc_slide_mps2, ball.acc_roll_mps2
+    v_switch = ball.k_switch * v0_mps
+    t_switch = (v_switch - v0_mps) / a1
+    if t_s <= t_switch:
+        return v0_mps * t_s + 0.5 * a1 * t_s * t_s, v0_mps + a1 * t_s
+    d_switch = v0_mps * t_switch + 0.5 * a1 * t_switch * t_switch
+    t = min(t_s - t_switch, -v_switch / a2)
+    return d_switch + v_switch * t + 0.5 * a2 * t * t, v_switch + a2 * t
+
+
 def robot_name(key: tuple[str, int]) -> str:
     return f"{key[0]}_{key[1]}"
 
 
 def field_mjcf(keys: Sequence[tuple[str, int]], robot: RobotParams, field: FieldParams,
-               params: ContactParams = ContactParams(), dt_s: float = 0.001) -> str:
-    """The MJCF model of the field's walls and ``keys``' robots (each at the origin: poses are joint positions)."""
+               params: ContactParams = ContactParams(), dt_s: float = 0.001,
+               ball: BallParams | None = None) -> str:
+    """The MJCF model of the field's walls and goals, ``keys``' robots and (given ``ball``) the ball.
+
+    Every body sits at the origin: poses are joint positions."""
     half_x = field.length_m / 2 + field.boundary_m
     half_y = field.width_m / 2 + field.boundary_m
     t, hw = params.wall_thickness_m / 2, params.wall_height_m / 2
@@ -85,8 +142,26 @@ def field_mjcf(keys: Sequence[tuple[str, int]], robot: RobotParams, field: Field
         "  <worldbody>",
         f'    <geom name="floor" type="plane" size="{half_x + 1:g} {half_y + 1:g} 0.1" contype="0" conaffinity="0"/>',
     ]
-    for name, x, y, sx, sy in walls:
-        lines.append(f'    <geom name="{name}" type="box" pos="{x:g} {y:g} {hw:g}" size="{sx:g} {sy:g} {hw:g}"/>')
+    # Goals: two side walls and a back wall behind each goal line, 0.02 m thick, 0.16 m high.
+    gt, gh = GOAL_WALL_M / 2, GOAL_HEIGHT_M / 2
+    line, depth, half_w = field.length_m / 2, field.goal_depth_m, field.goal_width_m / 2
+    for side, sign in (("east", 1.0), ("west", -1.0)):
+        walls += [(f"goal_{side}_back", sign * (line + depth + gt), 0.0, gt, half_w + 2 * gt, gh),
+                  (f"goal_{side}_north", sign * (line + depth / 2), half_w + gt, depth / 2, gt, gh),
+                  (f"goal_{side}_south", sign * (line + depth / 2), -half_w - gt, depth / 2, gt, gh)]
+    for wall in walls:
+        name, x, y, sx, sy = wall[:5]
+        h = wall[5] if len(wall) > 5 else hw
+        lines.append(f'    <geom name="{name}" type="box" pos="{x:g} {y:g} {h:g}" size="{sx:g} {sy:g} {h:g}"/>')
+    if ball is not None:
+        lines += [
+            f'    <body name="ball" pos="0 0 {ball.radius_m:g}">',
+            '      <joint name="ball_x" type="slide" axis="1 0 0"/>',
+            '      <joint name="ball_y" type="slide" axis="0 1 0"/>',
+            f'      <geom name="ball" type="sphere" size="{ball.radius_m:g}" mass="{ball.mass_kg:g}" priority="1" '
+            f'solref="{params.contact_time_constant_s:g} {ball.damping_ratio:.4f}" friction="0.1 0.005 0.0001"/>',
+            "    </body>",
+        ]
     r, hh = robot.body_radius_m, params.body_height_m / 2
     for key in keys:
         n = robot_name(key)
@@ -116,14 +191,15 @@ class ContactPhysics:
     def __init__(self, keys: Sequence[tuple[str, int]], poses: Mapping[tuple[str, int], Pose],
                  robot: RobotParams, field: FieldParams, params: ContactParams = ContactParams(),
                  dt_s: float = 0.001, odometry_noise_m2pm: float = 0.0, seed: int = 0,
-                 mjcf: str | None = None) -> None:
+                 mjcf: str | None = None, ball: BallParams | None = None,
+                 ball_at: tuple[float, float] = (0.0, 0.0)) -> None:
         import mujoco  # only the contact physics needs it
 
         self._mj = mujoco
         self.keys = tuple(keys)
         self.index = {key: i for i, key in enumerate(self.keys)}
-        self.robot, self.params, self.dt_s = robot, params, dt_s
-        self.mjcf = field_mjcf(self.keys, robot, field, params, dt_s) if mjcf is None else mjcf
+        self.robot, self.params, self.dt_s, self.ball_params = robot, params, dt_s, ball
+        self.mjcf = field_mjcf(self.keys, robot, field, params, dt_s, ball) if mjcf is None else mjcf
         try:
             self.model = mujoco.MjModel.from_xml_string(self.mjcf)
         except ValueError as exc:  # MuJoCo's XML and model errors
@@ -146,9 +222,22 @@ class ContactPhysics:
                     self.model.jnt_qposadr[ids[0]] + k for k in range(3)]:
                 raise ValueError(f"the MuJoCo model's joints of {name} must be slide x, slide y, hinge z, in order")
             self._qpos[i], self._dof[i] = self.model.jnt_qposadr[ids[0]], adr[0]
+        self._ball_qpos = self._ball_dof = -1
+        if ball is not None:
+            try:
+                jx, jy = self.model.joint("ball_x").id, self.model.joint("ball_y").id
+            except KeyError:
+                raise ValueError("the MuJoCo model has no ball (joints ball_x, ball_y)") from None
+            self._ball_qpos, self._ball_dof = self.model.jnt_qposadr[jx], self.model.jnt_dofadr[jx]
+            if self.model.jnt_dofadr[jy] != self._ball_dof + 1:
+                raise ValueError("the MuJoCo model's ball joints must be slide x then slide y")
+        self._ball_switch = 0.0   # the speed at which the sliding ball starts to roll
+        self._ball_rolling = True
         for i, key in enumerate(self.keys):
             p = poses[key]
             self.data.qpos[self._qpos[i]:self._qpos[i] + 3] = (p.x, p.y, p.h)
+        if ball is not None:
+            self.data.qpos[self._ball_qpos:self._ball_qpos + 2] = ball_at
         mujoco.mj_forward(self.model, self.data)
         self.torque = np.zeros((n, 2))       # motor torques after the lag, N·m
         self.wheel_speed = np.zeros((n, 2))  # rad/s
@@ -174,6 +263,29 @@ class ContactPhysics:
         vx, vy, w = self.data.qvel[d:d + 3]
         c, s = math.cos(h), math.sin(h)
         return Pose(float(x), float(y), wrap_angle(float(h))), float(vx * c + vy * s), float(w), float(-vx * s + vy * c)
+
+    def ball(self) -> tuple[float, float, float, float]:
+        """The ball's true position and velocity: x, y (m), vx, vy (m/s)."""
+        if self.ball_params is None:
+            raise ValueError("this field has no ball")
+        a, d = self._ball_qpos, self._ball_dof
+        return (float(self.data.qpos[a]), float(self.data.qpos[a + 1]),
+                float(self.data.qvel[d]), float(self.data.qvel[d + 1]))
+
+    def place_ball(self, x: float, y: float, vx: float = 0.0, vy: float = 0.0) -> None:
+        """Put the ball at (x, y) moving at (vx, vy), as a hand or a kick would: it slides from there."""
+        if self.ball_params is None:
+            raise ValueError("this field has no ball")
+        a, d = self._ball_qpos, self._ball_dof
+        self.data.qpos[a:a + 2] = (x, y)
+        self.data.qvel[d:d + 2] = (vx, vy)
+        self._mj.mj_forward(self.model, self.data)
+        self._ball_leaves(math.hypot(vx, vy))
+
+    def _ball_leaves(self, speed: float) -> None:
+        """A kick or a bounce: the ball slides again from ``speed``."""
+        self._ball_switch = self.ball_params.k_switch * speed
+        self._ball_rolling = speed == 0.0
 
     def encoder_counts(self, i: int) -> tuple[int, int]:
         scale = self.robot.encoder_counts_per_rev / (2 * math.pi)
@@ -274,4 +386,24 @@ class ContactPhysics:
         applied[self._dof] = longitudinal * c - lateral * s + force_ext[:, 0]
         applied[self._dof + 1] = longitudinal * s + lateral * c + force_ext[:, 1]
         applied[self._dof + 2] = moment + force_ext[:, 2]
+        if self._ball_dof < 0:
+            self._mj.mj_step(self.model, self.data)
+            return
+        # The ball: the carpet's two-phase deceleration, never reversing it.
+        ball, d = self.ball_params, self._ball_dof
+        bvx, bvy = float(qvel[d]), float(qvel[d + 1])
+        speed = math.hypot(bvx, bvy)
+        if not self._ball_rolling and speed <= self._ball_switch:
+            self._ball_rolling = True
+        decel = -(ball.acc_roll_mps2 if self._ball_rolling else ball.acc_slide_mps2)
+        slowed = max(0.0, speed - decel * dt)
+        if speed > 0.0:
+            push = ball.mass_kg * (slowed - speed) / dt / speed
+            applied[d], applied[d + 1] = push * bvx, push * bvy
+        else:
+            applied[d] = applied[d + 1] = 0.0
         self._mj.mj_step(self.model, self.data)
+        after_x, after_y = float(self.data.qvel[d]), float(self.data.qvel[d + 1])
+        expected = (bvx * slowed / speed, bvy * slowed / speed) if speed > 0.0 else (0.0, 0.0)
+        if math.hypot(after_x - expected[0], after_y - expected[1]) > BOUNCE_MPS:
+            self._ball_leaves(math.hypot(after_x, after_y))  # hit (or was hit by) something

@@ -32,7 +32,7 @@ from racbot.server.drive import EncoderReading
 from racbot.server.geometry import Pose, VisionPose
 from racbot.sim.body import NO_EFFECTS, RobotBody
 from racbot.sim.camera import Camera, CameraFrame, CameraParams
-from racbot.sim.contact import ContactParams, ContactPhysics
+from racbot.sim.contact import BallParams, ContactParams, ContactPhysics
 from racbot.sim.disturbances import BlockedWheel, CableDrag, Push, Script, WheelSlip
 from racbot.wire.keys import MAX_ROBOT_ID, TEAMS, check_robot
 
@@ -105,7 +105,8 @@ class FieldSim:
                  scripts: Mapping[RobotKey, Script] | None = None, seed: int = 0,
                  physics_rate_hz: float = 1000.0, max_catch_up_s: float = 0.05,
                  odometry_noise_m2pm: float = 0.0, field: FieldParams | None = None,
-                 physics: str = "ideal", contact: ContactParams | None = None, mjcf: str | None = None) -> None:
+                 physics: str = "ideal", contact: ContactParams | None = None, mjcf: str | None = None,
+                 ball: BallParams | None = None) -> None:
         self.keys: tuple[RobotKey, ...] = tuple(robots)
         if not self.keys:
             raise ValueError("FieldSim: need at least one robot")
@@ -116,7 +117,7 @@ class FieldSim:
         if not (physics_rate_hz > 0 and max_catch_up_s > 0):
             raise ValueError("FieldSim: physics_rate_hz and max_catch_up_s must be > 0")
         start = formation(self.keys) if poses is None else dict(poses)
-        field = field or default_config().field
+        field = self.geometry = field or default_config().field
         for key in self.keys:
             if key not in start:
                 raise ValueError(f"FieldSim: no initial pose for {key}")
@@ -132,9 +133,9 @@ class FieldSim:
         if physics == "mujoco":
             self.world = ContactPhysics(self.keys, start, params, field, contact or ContactParams(),
                                         dt_s=1.0 / physics_rate_hz, odometry_noise_m2pm=odometry_noise_m2pm,
-                                        seed=seed + 1, mjcf=mjcf)
-        elif mjcf is not None:
-            raise ValueError("FieldSim: a MuJoCo model needs physics='mujoco'")
+                                        seed=seed + 1, mjcf=mjcf, ball=ball)
+        elif mjcf is not None or ball is not None:
+            raise ValueError("FieldSim: a MuJoCo model or a ball needs physics='mujoco'")
         else:
             self.bodies = {key: RobotBody.at(params, start[key], odometry_noise_m2pm=odometry_noise_m2pm,
                                              seed=seed + 1 + i) for i, key in enumerate(self.keys)}
@@ -191,6 +192,23 @@ class FieldSim:
             return pose, v, w
         body = self.bodies[key]
         return body.pose, body.state.v, body.state.w
+
+    def ball(self) -> tuple[float, float, float, float]:
+        """The ball's true x, y (m) and vx, vy (m/s); ValueError if the field has none."""
+        if self.world is None:
+            raise ValueError("this field has no ball (a ball needs physics='mujoco')")
+        return self.world.ball()
+
+    def place_ball(self, x: float, y: float, vx: float = 0.0, vy: float = 0.0) -> None:
+        """Teleport the ball to (x, y) with velocity (vx, vy), as a referee's hand (or a kick) would."""
+        if self.world is None:
+            raise ValueError("this field has no ball (a ball needs physics='mujoco')")
+        for name, value in (("x", x), ("y", y), ("vx", vx), ("vy", vy)):
+            if not math.isfinite(value):
+                raise ValueError(f"place_ball: {name} must be finite, got {value!r}")
+        if not self.geometry.contains(x, y):
+            raise ValueError(f"place_ball: ({x:.3f}, {y:.3f}) m is off the field")
+        self.world.place_ball(x, y, vx, vy)
 
     def _pose(self, key: RobotKey) -> Pose:
         return self.world.state(self.world.index[key])[0] if self.world is not None else self.bodies[key].pose

@@ -18,7 +18,7 @@ import pytest
 from racbot.wire.commands import SetPosition
 from racbot.server.config import default_config
 from racbot.server.geometry import Pose, wrap_angle
-from racbot.sim.contact import ContactParams, field_mjcf
+from racbot.sim.contact import BallParams, ContactParams, field_mjcf, two_phase
 from racbot.sim.disturbances import CableDrag, Push, Script
 from racbot.sim.field import FieldSim
 from racbot.sim.lockstep import Lockstep
@@ -77,7 +77,7 @@ def test_the_same_torques_give_the_same_motion_within_the_wheels_own_inertia(tor
 
 
 def test_a_wall_stops_a_robot_the_ideal_model_drives_through():
-    start = {BLUE: Pose(WALL_X - 1.0, 0.0, 0.0)}
+    start = {BLUE: Pose(WALL_X - 1.0, 2.0, 0.0)}  # clear of the goal
     ends = {}
     for physics in ("ideal", "mujoco"):
         sim = FieldSim([BLUE], start, physics=physics)
@@ -212,3 +212,57 @@ def test_racbot_field_on_mujoco_serves_robots_that_arrive_and_cannot_pass_each_o
             watch.close()
     finally:
         net.close()
+
+
+# --- the ball ------------------------------------------------------------------------------------
+
+def _ball_field(**kwargs) -> FieldSim:
+    return FieldSim([BLUE], {BLUE: Pose(-4.0, -2.5, 0.0)}, physics="mujoco", ball=BallParams(), **kwargs)
+
+
+@pytest.mark.parametrize("v0, seconds", [(1.0, 2.8), (4.0, 2.0), (6.5, 1.0)])
+def test_a_rolled_ball_follows_the_two_phase_curve(v0, seconds):
+    # From the west wall along the field (the faster balls are watched until they near the east one).
+    sim = _ball_field()
+    sim.place_ball(-4.0, 1.0, v0, 0.0)
+    worst, stopped_at = 0.0, None
+    for k in range(1, round(seconds / 0.01) + 1):
+        sim.advance(k * 0.01)
+        x, y, vx, vy = sim.ball()
+        distance, speed = two_phase(v0, k * 0.01)
+        worst = max(worst, abs(x + 4.0 - distance), abs(vx - speed))
+        if stopped_at is None and vx == 0.0:
+            stopped_at = k * 0.01
+        assert y == pytest.approx(1.0, abs=1e-9) and vy == pytest.approx(0.0, abs=1e-9)
+    assert worst < 0.005  # m and m/s
+    ball = BallParams()
+    assert two_phase(v0, seconds)[1] < ball.k_switch * v0  # the watch saw both phases
+    if v0 == 1.0:  # slides to 0.64 m/s at 3 m/s², then rolls out at 0.26 m/s²
+        assert stopped_at == pytest.approx((1 - ball.k_switch) / 3.0 + ball.k_switch / 0.26, abs=0.02)
+
+
+def test_a_ball_bounces_off_a_wall_keeping_about_half_its_speed():
+    sim = _ball_field()
+    sim.place_ball(WALL_X - 0.5, 2.0, 3.0, 0.0)
+    speeds = []
+    for k in range(1, 61):
+        sim.advance(k * 0.01)
+        speeds.append(sim.ball()[2])
+    before = max(speeds)
+    after = -min(speeds)
+    assert sim.ball()[0] < WALL_X - BallParams().radius_m  # it came back
+    assert 0.35 * before < after < 0.65 * before
+
+
+def test_a_robot_drives_the_ball_ahead_of_it_and_a_goal_keeps_it():
+    sim = FieldSim([BLUE], {BLUE: Pose(3.5, 0.0, 0.0)}, physics="mujoco", ball=BallParams())
+    sim.place_ball(3.7, 0.0)
+    _run(sim, 1.5, {BLUE: (0.1, 0.1)})
+    x, y, _, _ = sim.ball()
+    goal_line = CFG.field.length_m / 2
+    assert goal_line < x < goal_line + CFG.field.goal_depth_m  # pushed into the goal, stopped by its back wall
+    assert abs(y) < CFG.field.goal_width_m / 2
+    with pytest.raises(ValueError, match="off the field"):
+        sim.place_ball(9.0, 0.0)
+    with pytest.raises(ValueError, match="needs physics='mujoco'"):
+        FieldSim([BLUE], ball=BallParams())
