@@ -105,6 +105,7 @@ class CameraFrame:
     t_capture_s: float
     t_arrival_s: float
     detections: tuple[Sighting, ...]
+    balls: tuple[tuple[float, float], ...] = ()  # the ball's (x, y), when the field has one and it was seen
 
     def pose_of(self, key: Hashable) -> VisionPose | None:
         """The detection of robot ``key`` as the controller's input, or None if unseen."""
@@ -164,11 +165,13 @@ class Camera:
             return -math.inf
         return self._next_k / self.params.rate_hz - _TIME_EPS_S
 
-    def step(self, now_s: float, true_poses: Mapping[Hashable, Pose]) -> None:
+    def step(self, now_s: float, true_poses: Mapping[Hashable, Pose],
+             ball: tuple[float, float] | None = None) -> None:
         """Capture every instant ``k / rate_hz`` in (previous ``now_s``, ``now_s``].
 
         The first call captures only an instant equal to ``now_s``.  Every
-        capture uses the poses given here; detections follow the mapping's order.
+        capture uses the poses (and the ball's position) given here;
+        detections follow the mapping's order.
         """
         if not math.isfinite(now_s):
             raise ValueError(f"step: now_s must be finite, got {now_s!r}")
@@ -182,10 +185,11 @@ class Camera:
                 k += 1
             self._next_k = k
         while self._next_k / rate <= now_s + _TIME_EPS_S:
-            self._capture(self._next_k, now_s, true_poses)
+            self._capture(self._next_k, now_s, true_poses, ball)
             self._next_k += 1
 
-    def _capture(self, k: int, t_capture_s: float, true_poses: Mapping[Hashable, Pose]) -> None:
+    def _capture(self, k: int, t_capture_s: float, true_poses: Mapping[Hashable, Pose],
+                 ball: tuple[float, float] | None = None) -> None:
         p = self.params
         n = len(true_poses)
         # Fixed draw order per capture, whatever is dropped or occluded:
@@ -221,7 +225,11 @@ class Camera:
             detections.append(Sighting(key, x, y, h, outlier))
         self._detections += len(detections)
         delay_s = max(0.0, p.latency_s + p.jitter_s * jitter_n)
-        frame = CameraFrame(k, p.camera, t_capture_s, t_capture_s + delay_s, tuple(detections))
+        balls: tuple[tuple[float, float], ...] = ()
+        if ball is not None:  # drawn after the robots': a field without a ball sees what it always did
+            bx, by = self._rng.standard_normal(2).tolist()
+            balls = ((ball[0] + p.sigma_m * bx, ball[1] + p.sigma_m * by),)
+        frame = CameraFrame(k, p.camera, t_capture_s, t_capture_s + delay_s, tuple(detections), balls)
         heapq.heappush(self._in_flight, (frame.t_arrival_s, k, frame))
 
     def arrived(self, now_s: float) -> list[CameraFrame]:

@@ -210,6 +210,12 @@ class FieldSim:
             raise ValueError(f"place_ball: ({x:.3f}, {y:.3f}) m is off the field")
         self.world.place_ball(x, y, vx, vy)
 
+    def _ball_xy(self) -> tuple[float, float] | None:
+        if self.world is None or self.world.ball_params is None:
+            return None
+        x, y, _, _ = self.world.ball()
+        return x, y
+
     def _pose(self, key: RobotKey) -> Pose:
         return self.world.state(self.world.index[key])[0] if self.world is not None else self.bodies[key].pose
 
@@ -236,7 +242,7 @@ class FieldSim:
         for step in range(step, step + steps - skip):
             t = step * dt
             if t >= next_capture:
-                camera.step(t, self._camera_poses())
+                camera.step(t, self._camera_poses(), self._ball_xy())
                 next_capture = camera.next_capture_s
             if world is not None:
                 effects = None
@@ -267,7 +273,7 @@ class FieldSim:
                 for a, b in windows:
                     camera.occlude(key + (self._epoch[key],), a, b)
         if self.now_s >= camera.next_capture_s:
-            camera.step(self.now_s, self._camera_poses())
+            camera.step(self.now_s, self._camera_poses(), self._ball_xy())
         for key, script in self.scripts.items():
             if script.items:
                 self._prune(key)

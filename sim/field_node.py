@@ -4,6 +4,7 @@
 
     sim/<team>/<id>/torque --> [FieldSim, advanced every 2 ms] --> sim/<team>/<id>/encoder  (every wake)
     sim/disturb ---(bounded queue)-->        |                 --> sim/<team>/<id>/truth    (50 Hz)
+    sim/ball/place --(same queue)--->        |                 --> sim/ball/truth           (50 Hz, with --ball)
                                               `--------------> --> vision/<camera>          (as frames arrive)
 
 Torques hold until replaced, or for their ``hold`` when they carry one
@@ -38,7 +39,7 @@ from racbot.wire.net import NetConfig, add_net_args, net_from_args, open_session
 from racbot.server.config import RobotParams, default_config
 from racbot.server.geometry import Pose
 from racbot.sim.camera import CameraParams
-from racbot.sim.contact import field_mjcf
+from racbot.sim.contact import BallParams, field_mjcf
 from racbot.sim.field import PHYSICS, FieldSim, RobotKey, parse_robots
 
 # The motor drivers brake after this long without a torque: 125 ticks at 500 Hz.
@@ -70,7 +71,8 @@ class FieldNode:
                  camera_params: CameraParams | None = None, robot_params: RobotParams | None = None,
                  poses: Mapping[RobotKey, Pose] | None = None, wake_period_s: float = 0.002,
                  truth_rate_hz: float = 50.0, disturb_queue: int = 64, torque_timeout_s: float = TORQUE_TIMEOUT_S,
-                 physics: str = "ideal", mjcf: str | None = None, clock: Callable[[], float] = time.time) -> None:
+                 physics: str = "ideal", mjcf: str | None = None, ball: bool = False,
+                 clock: Callable[[], float] = time.time) -> None:
         camera = dataclasses.replace(camera_params or CameraParams(), rate_hz=vision_rate_hz)
         if vision_latency_s is not None:
             camera = dataclasses.replace(camera, latency_s=vision_latency_s)
@@ -80,7 +82,8 @@ class FieldNode:
             raise ValueError("a field that only listens must be a Zenoh router or peer, not a client "
                              "(e.g. NetConfig(listen=..., connect=(), mode='router'))")
         self.sim = FieldSim(robots, poses=poses, robot_params=robot_params, camera_params=camera, seed=seed,
-                            physics=physics, mjcf=mjcf)
+                            physics=physics, mjcf=mjcf, ball=BallParams() if ball else None)
+        self.has_ball = ball
         self.net, self.keys = net, wire.Keys(net.prefix)
         self.robots = self.sim.keys
         self._period_s, self._truth_period_s, self._clock = wake_period_s, 1.0 / truth_rate_hz, clock
@@ -94,7 +97,7 @@ class FieldNode:
             key: (0.0, 0.0, -math.inf, False, math.inf) for key in self.robots}
         self._trips = 0
         self._tripped: set[RobotKey] = set()  # braked by the watchdog (not merely silent since the start)
-        self._disturbs: queue.Queue[wire.Disturb] = queue.Queue(maxsize=disturb_queue)
+        self._disturbs: queue.Queue[wire.Disturb | wire.PlaceBall] = queue.Queue(maxsize=disturb_queue)
         self._bad = self._dropped = self._wakes = self._overruns = self._frames = 0
         self._closing = threading.Event()
         self._idle = threading.Event()
@@ -112,6 +115,10 @@ class FieldNode:
             self._truth_pubs = {key: stream_publisher(self.session, k.sim_truth(*key), realtime=True)
                                 for key in self.robots}
             self._vision_pub = stream_publisher(self.session, k.vision(camera.camera), realtime=True)
+            self._ball_pub = None
+            if ball:
+                self._ball_pub = stream_publisher(self.session, k.sim_ball_truth(), realtime=True)
+                self._subs.append(self.session.declare_subscriber(k.sim_ball_place(), self._on_place_ball))
             self._token = self.session.liveliness().declare_token(k.sim_alive())
         except BaseException:
             self.session.close()
@@ -137,6 +144,20 @@ class FieldNode:
             msg = wire.Disturb.decode(sample.payload.to_bytes())
             if (msg.team, msg.id) not in self.sim.keys:
                 raise ValueError("no such robot here")
+        except Exception:
+            self._count_bad()
+            return
+        try:
+            self._disturbs.put_nowait(msg)
+        except queue.Full:
+            with self._lock:
+                self._dropped += 1
+
+    def _on_place_ball(self, sample) -> None:  # a Zenoh thread: never raise
+        try:
+            msg = wire.PlaceBall.decode(sample.payload.to_bytes())
+            if not self.sim.geometry.contains(*msg.pos):
+                raise ValueError("off the field")
         except Exception:
             self._count_bad()
             return
@@ -177,7 +198,10 @@ class FieldNode:
                 except queue.Empty:
                     break
                 try:
-                    sim.disturb(msg, now_s)
+                    if isinstance(msg, wire.PlaceBall):
+                        sim.place_ball(*msg.pos, *msg.vel)
+                    else:
+                        sim.disturb(msg, now_s)
                 except ValueError:  # e.g. a negative drag force: ignore it like a bad payload
                     self._count_bad()
             sim.advance(now_s)
@@ -190,12 +214,16 @@ class FieldNode:
                 self._vision_pub.put(wire.VisionFrame(
                     f.frame, f.camera, self.t0_unix + f.t_capture_s, now_unix,
                     tuple(wire.Detection(d.key[0], d.key[1], d.x, d.y, d.h, 1.0) for d in f.detections),
+                    tuple(wire.BallDetection(x, y, 1.0) for x, y in f.balls),
                 ).encode())
             if sim.now_s >= next_truth_s:
                 next_truth_s = max(next_truth_s + self._truth_period_s, sim.now_s)
                 for (team, rid), pub in self._truth_pubs.items():
                     pose, v, w = sim.truth((team, rid))
                     pub.put(wire.Truth(t_sim, team, rid, (pose.x, pose.y, pose.h), (v, w)).encode())
+                if self._ball_pub is not None:
+                    x, y, vx, vy = sim.ball()
+                    self._ball_pub.put(wire.BallTruth(t_sim, (x, y), (vx, vy)).encode())
             deadline += period
             lag = time.monotonic() - deadline
             with self._lock:
@@ -240,7 +268,7 @@ class FieldNode:
         if self.session.is_closed():
             return
         for entity in [*self._subs, *self._encoder_pubs.values(), *self._truth_pubs.values(),
-                       self._vision_pub, self._token]:
+                       self._vision_pub, self._token, *([self._ball_pub] if self._ball_pub else [])]:
             try:
                 entity.undeclare()
             except Exception:  # already gone with the session: nothing left to release
@@ -274,6 +302,9 @@ def add_field_args(p: argparse.ArgumentParser) -> None:
                         "MuJoCo world with friction-limited wheels, robot-robot and wall contact (default ideal)")
     p.add_argument("--write-model", metavar="FILE.xml",
                    help="with --physics mujoco: write the MJCF model of this field to FILE.xml and exit")
+    p.add_argument("--ball", action="store_true",
+                   help="with --physics mujoco: put the SSL ball on the centre spot; the camera sees it, its "
+                        "truth goes out on sim/ball/truth, and sim/ball/place moves it")
     p.add_argument("--model", metavar="FILE.xml",
                    help="with --physics mujoco: simulate this MJCF model (e.g. one written by --write-model "
                         "and edited) instead of the one built from the robot config")
@@ -294,10 +325,13 @@ def main(args: argparse.Namespace) -> int:
                 mjcf = Path(args.model).read_text()
             except OSError as exc:
                 raise ValueError(f"cannot read {args.model}: {exc.strerror}") from None
+        if args.ball and args.physics != "mujoco":
+            raise ValueError("--ball needs contact physics: add --physics mujoco")
         net = net_from_args(args, listen_default=True)
         node = FieldNode(net, robots, seed=args.seed, vision_rate_hz=args.vision_rate,
                          vision_latency_s=args.vision_latency, vision_noise_m=args.vision_noise,
-                         torque_timeout_s=args.torque_timeout, physics=args.physics, mjcf=mjcf)
+                         torque_timeout_s=args.torque_timeout, physics=args.physics, mjcf=mjcf,
+                         ball=args.ball)
     except ValueError as exc:  # includes ConfigError
         print(f"racbot field: {exc}", file=sys.stderr)
         return 2

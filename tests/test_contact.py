@@ -266,3 +266,40 @@ def test_a_robot_drives_the_ball_ahead_of_it_and_a_goal_keeps_it():
         sim.place_ball(9.0, 0.0)
     with pytest.raises(ValueError, match="needs physics='mujoco'"):
         FieldSim([BLUE], ball=BallParams())
+
+
+def test_racbot_field_with_a_ball_publishes_it_sees_it_and_places_it_on_request():
+    import msgpack
+
+    from harness import Network, Watch
+    from racbot.wire import codec as wire
+
+    net = Network([("blue", 0)], extra_field_args=["--physics", "mujoco", "--ball"])
+    try:
+        watch = Watch(net.endpoint)
+        balls, seen = [], []
+        subs = [watch.session.declare_subscriber("racbot/sim/ball/truth",
+                                                 lambda s: balls.append(wire.BallTruth.decode(s.payload.to_bytes()))),
+                watch.session.declare_subscriber("racbot/vision/*",
+                                                 lambda s: seen.append(wire.VisionFrame.decode(s.payload.to_bytes())))]
+        try:
+            watch.wait(lambda: balls and any(f.balls for f in seen), what="ball truth and a frame with the ball")
+            assert balls[-1].pos == pytest.approx((0.0, 0.0), abs=1e-6)  # the centre spot
+            # Off the field: dropped (and counted), the ball stays put.
+            watch.put("racbot/sim/ball/place", wire.PlaceBall((7.0, 0.0)).encode())
+            watch.put("racbot/sim/ball/place", msgpack.packb({"pos": [1.0, 1.0], "vel": [2.0, 0.0]}))
+            watch.wait(lambda: balls[-1].pos[0] > 1.2, what="the placed ball rolling")
+            speeds = []
+            watch.wait(lambda: (speeds.append(balls[-1].vel[0]) or True) and balls[-1].vel[0] < 1.0,
+                       what="the ball slowing on the carpet")
+            assert all(abs(b.pos[0]) < 5.0 for b in balls)
+            frame = seen[-1]
+            truth = balls[-1]
+            assert frame.balls and math.hypot(frame.balls[0].x - truth.pos[0], frame.balls[0].y - truth.pos[1]) < 0.2
+            assert max(speeds) <= 2.0 + 1e-6
+        finally:
+            for sub in subs:
+                sub.undeclare()
+            watch.close()
+    finally:
+        net.close()

@@ -53,6 +53,8 @@ DECODERS: dict[str, tuple[Callable[[bytes], Any], type | tuple[type, ...], int]]
     "Encoder": (wire.Encoder.decode, wire.Encoder, 1024),
     "Truth": (wire.Truth.decode, wire.Truth, 1024),
     "Disturb": (wire.Disturb.decode, wire.Disturb, 1024),
+    "BallTruth": (wire.BallTruth.decode, wire.BallTruth, 1024),
+    "PlaceBall": (wire.PlaceBall.decode, wire.PlaceBall, 1024),
     "config set": (wire.decode_config_set, dict, 1024),
     "config reply": (wire.decode_config_reply, tuple, 16384),
 }
@@ -77,13 +79,16 @@ VALID: dict[str, bytes] = {
     "unknown command": wire.encode_halt(seq=10),
     "VisionFrame": wire.VisionFrame(12, 1, 1797000000.5, 1797000000.54,
                                     (wire.Detection("blue", 0, 1.0, 2.0, 0.5, 0.9),
-                                     wire.Detection("yellow", 15, -1.0, 0.0, -3.0))).encode(),
+                                     wire.Detection("yellow", 15, -1.0, 0.0, -3.0)),
+                                    (wire.BallDetection(0.3, -0.2, 0.8),)).encode(),
     "State": STATE.encode(),
     "Event": wire.Event(1797000000.25, "rejected", 7, "setPosition: missing field 'y'", "setPosition").encode(),
     "Torque": packed({"t": 1.0, "tau": [0.1, -0.2], "brake": True}),
     "Encoder": wire.Encoder(1.0, 12, -40).encode(),
     "Truth": wire.Truth(1.0, "yellow", 1, (0.5, 0.5, 3.0), (0.0, 1.0)).encode(),
     "Disturb": wire.Disturb("drag", "blue", 1, force=1.5, anchor=(-3.0, 2.0), duration=4.0).encode(),
+    "BallTruth": wire.BallTruth(1.0, (0.2, -0.1), (3.0, 0.5)).encode(),
+    "PlaceBall": wire.PlaceBall((0.0, 0.0), (1.0, -2.0)).encode(),
     "config set": wire.encode_config_set({"kinematic.k_x_ps": 4.0, "adaptive.enabled": True, "limits.n": 3}),
     "config reply": wire.encode_config_reply(True, {"kinematic.k_x_ps": 4.0, "adaptive.enabled": False}, "applied"),
 }
@@ -446,6 +451,13 @@ GOLDEN = [
      "disturb: field 'anchor' must be a number, got bool"),
     ("VisionFrame", packed({**BASE["VisionFrame"], "robots": [{**BASE["VisionFrame"]["robots"][0], "conf": 2.0}]}),
      "vision frame robots[0]: field 'conf' must be in [0, 1], got 2.0"),
+    ("VisionFrame", packed({**BASE["VisionFrame"], "balls": [{"x": 1.0}]}),
+     "vision frame balls[0]: missing field 'y'"),
+    ("VisionFrame", packed({**BASE["VisionFrame"], "balls": [3]}), "vision frame: balls[0] must be a map, got 3"),
+    ("PlaceBall", packed({"pos": [0.0, 0.0], "vel": [11.0, 0.0]}),
+     "place ball: vel: the ball's speed must be at most 10 m/s"),
+    ("BallTruth", packed({"t": 1.0, "pos": [0.0], "vel": [0.0, 0.0]}),
+     "ball truth: field 'pos' must be a list of 2 numbers, got list of 1 item"),
     ("VisionFrame", packed({**BASE["VisionFrame"], "robots": [7]}), "vision frame: robots[0] must be a map, got 7"),
     ("config set", packed({"set": {"a.b": math.inf}}), "config: field 'set': 'a.b' must be a finite number or a "
      "boolean, got inf"),
@@ -547,6 +559,8 @@ def test_events_round_trip(event):
                  force=finite, anchor=st.tuples(finite, finite), ratio=st.floats(0, 1, exclude_max=True)))
 def test_sim_messages_round_trip(torque, encoder, truth, disturb):
     assert wire.Torque.decode(torque.encode()) == torque
+    assert wire.BallTruth.decode(wire.BallTruth(truth.t, truth.pose[:2], truth.vel).encode()) == \
+        wire.BallTruth(truth.t, truth.pose[:2], truth.vel)
     assert wire.Encoder.decode(encoder.encode()) == encoder
     assert wire.Truth.decode(truth.encode()) == truth
     assert wire.Disturb.decode(disturb.encode()) == disturb

@@ -41,6 +41,7 @@ def test_key_table_matches_the_code():
         k.command("blue", 3, "halt"), k.team_halt("blue"), k.all_halt(), k.state("blue", 3),
         k.event("blue", 3), k.alive("blue", 3), k.config("blue", 3), k.sim_torque("blue", 3),
         k.sim_encoder("blue", 3), k.sim_truth("blue", 3), k.sim_disturb(), k.sim_alive(),
+        k.sim_ball_truth(), k.sim_ball_place(),
     }
     templated = {t.format(prefix="racbot").replace("<team>", "blue").replace("<id>", "3").replace("<camera>", "0")
                  for t in code_keys}
@@ -86,8 +87,17 @@ def test_sim_message_tables_match_the_codecs():
     rows = {row[0].split(" (")[0]: row[1] for row in _table_rows(_section("## The simulated field"))}
     documented = {name: tuple(re.findall(r"`([a-z_]+)`", text)) for name, text in rows.items()}
     assert documented == {"Torque": wire.Torque.FIELDS[:-1], "Encoder": wire.Encoder.FIELDS[:-1],
-                          "Truth": wire.Truth.FIELDS[:-1], "Disturb": wire.Disturb.FIELDS}
-    assert all(cls.FIELDS[-1] == "ver" for cls in (wire.Torque, wire.Encoder, wire.Truth))
+                          "Truth": wire.Truth.FIELDS[:-1], "Disturb": wire.Disturb.FIELDS,
+                          "BallTruth": wire.BallTruth.FIELDS[:-1], "PlaceBall": wire.PlaceBall.FIELDS}
+    assert all(cls.FIELDS[-1] == "ver" for cls in (wire.Torque, wire.Encoder, wire.Truth, wire.BallTruth))
+
+
+def test_vision_frame_fields_are_documented():
+    section = _section("### VisionFrame")
+    rows = {row[0].strip("`"): row for row in _table_rows(section)}
+    assert tuple(rows) == wire.VisionFrame.FIELDS
+    assert tuple(re.findall(r"`([a-z_]+)`", rows["robots"][2])) == wire.VisionFrame.DETECTION_FIELDS
+    assert tuple(re.findall(r"`([a-z_]+)`", rows["balls"][2])) == wire.VisionFrame.BALL_FIELDS
 
 
 def _hex_blocks() -> list[bytes]:

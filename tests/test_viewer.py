@@ -237,6 +237,28 @@ def test_telemetry_keeps_300_dots_10_s_of_track_and_does_not_repeat_own_rejectio
     assert len(texts) == 2 and "seq=99" in texts[1] and "too fast" in texts[1]
 
 
+def test_the_ball_appears_where_the_field_says_it_is_once_it_has_one():
+    import viser
+
+    from racbot.client.viewer.model import Telemetry
+    from racbot.client.viewer.scene import BALL_RADIUS_M, BallGlyph
+
+    tel = Telemetry()
+    assert tel.ball is None and tel.ball_n == 0  # a field without a ball: nothing drawn
+    tel.add_ball(wire.BallTruth(1.0, (0.5, -0.25), (1.0, 0.0)))
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        glyph = BallGlyph(server.scene)
+        assert not glyph.node.visible
+        glyph.update(tel.ball)
+        assert glyph.node.visible and tuple(glyph.node.position) == pytest.approx((0.5, -0.25, BALL_RADIUS_M))
+        tel.add_ball(wire.BallTruth(1.02, (0.52, -0.25), (1.0, 0.0)))
+        glyph.update(tel.ball)
+        assert tel.ball_n == 2 and tuple(glyph.node.position)[0] == pytest.approx(0.52)
+    finally:
+        server.stop()
+
+
 def test_replays_follow_the_lockstep_scenarios():
     from racbot.client.viewer.replay import REPLAYS
 

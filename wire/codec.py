@@ -361,41 +361,66 @@ class Detection:
 
 
 @dataclass(frozen=True, slots=True)
+class BallDetection:
+    x: float
+    y: float
+    conf: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
 class VisionFrame:
-    """After SSL-Vision's detection frame: one camera's robots at ``t_capture``."""
+    """After SSL-Vision's detection frame: one camera's robots and balls at ``t_capture``."""
 
     frame: int
     camera: int
     t_capture: float
     t_sent: float
     robots: tuple[Detection, ...] = ()
+    balls: tuple[BallDetection, ...] = ()
 
-    FIELDS = ("frame", "camera", "t_capture", "t_sent", "robots")
+    FIELDS = ("frame", "camera", "t_capture", "t_sent", "robots", "balls")
     DETECTION_FIELDS = ("team", "id", "x", "y", "h", "conf")
+    BALL_FIELDS = ("x", "y", "conf")
 
     def encode(self) -> bytes:
         return pack({"frame": self.frame, "camera": self.camera, "t_capture": self.t_capture,
                      "t_sent": self.t_sent,
                      "robots": [{"team": d.team, "id": d.id, "x": d.x, "y": d.y, "h": d.h, "conf": d.conf}
-                                for d in self.robots]})
+                                for d in self.robots],
+                     "balls": [{"x": b.x, "y": b.y, "conf": b.conf} for b in self.balls]})
 
     @staticmethod
     def decode(data: bytes) -> "VisionFrame":
         obj = unpack(data, MAX_FRAME_BYTES)
         r = _Reader(obj, "vision frame", VisionFrame.FIELDS + ("ver",))
+        balls = r.array("balls") if "balls" in obj else []
         return VisionFrame(r.integer("frame"), r.integer("camera"), r.number("t_capture"), r.number("t_sent"),
-                           tuple([_detection(i, item) for i, item in enumerate(r.array("robots"))]))
+                           tuple([_detection(i, item) for i, item in enumerate(r.array("robots"))]),
+                           tuple([_ball_detection(i, item) for i, item in enumerate(balls)]))
+
+
+def _confidence(d: "_Reader") -> float:
+    conf = d.number("conf", 1.0)
+    if not 0.0 <= conf <= 1.0:
+        raise d.fail(f"field 'conf' must be in [0, 1], got {describe(conf)}")
+    return conf
 
 
 def _detection(i: int, item: Any) -> Detection:
     if type(item) is not dict:
         raise DecodeError(f"vision frame: robots[{i}] must be a map, got {describe(item)}")
     d = _Reader(item, f"vision frame robots[{i}]", VisionFrame.DETECTION_FIELDS)
-    conf = d.number("conf", 1.0)
-    if not 0.0 <= conf <= 1.0:
-        raise d.fail(f"field 'conf' must be in [0, 1], got {describe(conf)}")
+    conf = _confidence(d)
     return Detection(d.text("team", TEAMS), d.integer("id", lo=0, hi=MAX_ROBOT_ID),
                      d.number("x"), d.number("y"), d.number("h"), conf)
+
+
+def _ball_detection(i: int, item: Any) -> BallDetection:
+    if type(item) is not dict:
+        raise DecodeError(f"vision frame: balls[{i}] must be a map, got {describe(item)}")
+    d = _Reader(item, f"vision frame balls[{i}]", VisionFrame.BALL_FIELDS)
+    conf = _confidence(d)
+    return BallDetection(d.number("x"), d.number("y"), conf)
 
 
 # --- robot telemetry -----------------------------------------------------------------
@@ -574,6 +599,47 @@ class Truth:
         r = _Reader(unpack(data, MAX_COMMAND_BYTES), "truth", Truth.FIELDS, side="client")
         return Truth(r.number("t"), r.text("team", TEAMS), r.integer("id", lo=0, hi=MAX_ROBOT_ID),
                      r.numbers("pose", (3,)), r.numbers("vel", (2,)))
+
+
+@dataclass(frozen=True, slots=True)
+class BallTruth:
+    """Field -> everyone: the simulated ball's true position and velocity."""
+
+    t: float
+    pos: tuple[float, float]
+    vel: tuple[float, float]
+
+    FIELDS = ("t", "pos", "vel", "ver")
+
+    def encode(self) -> bytes:
+        return pack({"t": self.t, "pos": list(self.pos), "vel": list(self.vel)})
+
+    @staticmethod
+    def decode(data: bytes) -> "BallTruth":
+        r = _Reader(unpack(data, MAX_COMMAND_BYTES), "ball truth", BallTruth.FIELDS, side="client")
+        return BallTruth(r.number("t"), r.numbers("pos", (2,)), r.numbers("vel", (2,)))
+
+
+@dataclass(frozen=True, slots=True)
+class PlaceBall:
+    """To the field sim: put the ball at ``pos`` moving at ``vel`` (a referee's hand, a test's kick)."""
+
+    pos: tuple[float, float]
+    vel: tuple[float, float] = (0.0, 0.0)
+
+    FIELDS = ("pos", "vel")
+    MAX_SPEED_MPS = 10.0  # faster than any kick (the SSL limit is 6.5 m/s)
+
+    def encode(self) -> bytes:
+        return pack({"pos": list(self.pos), "vel": list(self.vel)})
+
+    @staticmethod
+    def decode(data: bytes) -> "PlaceBall":
+        r = _Reader(unpack(data, MAX_COMMAND_BYTES), "place ball", PlaceBall.FIELDS + ("ver",), side="field")
+        msg = PlaceBall(r.numbers("pos", (2,)), r.numbers("vel", (2,), (0.0, 0.0)))
+        if math.hypot(*msg.vel) > PlaceBall.MAX_SPEED_MPS:
+            raise r.fail(f"vel: the ball's speed must be at most {PlaceBall.MAX_SPEED_MPS:g} m/s")
+        return msg
 
 
 @dataclass(frozen=True, slots=True)

@@ -123,6 +123,12 @@ class Keys:
     def sim_disturb(self) -> str:
         return f"{self.prefix}/sim/disturb"
 
+    def sim_ball_truth(self) -> str:
+        return f"{self.prefix}/sim/ball/truth"
+
+    def sim_ball_place(self) -> str:
+        return f"{self.prefix}/sim/ball/place"
+
     def sim_alive(self) -> str:
         return f"{self.prefix}/sim/alive"
 
@@ -168,5 +174,7 @@ KEY_TABLE: tuple[tuple[str, str, str], ...] = (
     ("{prefix}/sim/<team>/<id>/encoder", "field sim", "Encoder"),
     ("{prefix}/sim/<team>/<id>/truth", "field sim", "Truth"),
     ("{prefix}/sim/disturb", "viewer, tests, strategy", "Disturb"),
+    ("{prefix}/sim/ball/truth", "field sim (with a ball)", "BallTruth"),
+    ("{prefix}/sim/ball/place", "referee, viewer, tests", "PlaceBall"),
     ("{prefix}/sim/alive", "field sim", "liveliness token"),
 )

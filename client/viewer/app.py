@@ -39,7 +39,7 @@ from racbot.client.viewer.options import DEFAULT_PORT, DEFAULT_RENDER_HZ, claim_
 from racbot.client.viewer.commands import Commands
 from racbot.client.viewer.model import Telemetry
 from racbot.client.viewer.panels import Panels, field_table, robot_status
-from racbot.client.viewer.scene import FieldGeometry, RobotGlyph, configure_camera, draw_field
+from racbot.client.viewer.scene import BallGlyph, FieldGeometry, RobotGlyph, configure_camera, draw_field
 
 log = logging.getLogger("racbot.viewer")
 
@@ -91,6 +91,8 @@ class Viewer:
         self._glyphs: dict[RobotRef, RobotGlyph] = {}
         self._attached: set[RobotRef] = set()
         self._alive_n = -1
+        self._ball: BallGlyph | None = None
+        self._ball_n = 0
         self._answer_n = 0
         self._replay_n = -1
         self._due = {"dots": 0.0, "track": 0.0, "panel": 0.0, "plot": 0.0}
@@ -161,6 +163,7 @@ class Viewer:
         self._zenoh_entities += [
             s.declare_subscriber(keys.vision("*"), guarded(wire.VisionFrame.decode, tel.add_frame)),
             s.declare_subscriber(keys.all_truth(), guarded(wire.Truth.decode, tel.add_truth)),
+            s.declare_subscriber(keys.sim_ball_truth(), guarded(wire.BallTruth.decode, tel.add_ball)),
             s.liveliness().declare_subscriber(keys.sim_alive(), on_sim_alive, history=True),
         ]
         self.field.on_robots(tel.set_alive)
@@ -222,6 +225,11 @@ class Viewer:
             if track_due and data.replay_track_n != seen["replay_track"]:
                 seen["replay_track"] = data.replay_track_n
                 glyph.update_replay_track(tel.replay_track(ref))
+        if tel.ball_n != self._ball_n and tel.ball is not None:
+            self._ball_n = tel.ball_n
+            if self._ball is None:
+                self._ball = BallGlyph(self.server.scene)
+            self._ball.update(tel.ball)
         tel.flush_rejections()
         answers = tel.answers_since(self._answer_n)
         if answers:

@@ -100,6 +100,8 @@ class Telemetry:
         self.answer_n = 0
         self.replay = ReplayStatus()
         self.replay_n = 0
+        self.ball: wire.BallTruth | None = None  # the simulated ball, on a field that has one
+        self.ball_n = 0
         # Rejections seen on event keys wait ``reject_grace_s`` (longer than a
         # command's answer timeout): if one of this viewer's commands had that
         # seq, its Outcome already said so and the event is not repeated.
@@ -153,6 +155,11 @@ class Telemetry:
             data = self._robot(RobotRef(truth.team, truth.id))
             data.truth = truth
             data.truth_n += 1
+
+    def add_ball(self, ball: wire.BallTruth) -> None:
+        with self.lock:
+            self.ball = ball
+            self.ball_n += 1
 
     def add_frame(self, frame: wire.VisionFrame) -> None:
         with self.lock:

@@ -241,6 +241,28 @@ def _pose_moved(a: tuple[float, float, float] | None, b: tuple[float, float, flo
             or abs(math.remainder(a[2] - b[2], 2 * math.pi)) > _TURN_EPS_RAD)
 
 
+BALL_RADIUS_M = 0.0215
+BALL_RGB = (255, 120, 0)  # an orange golf ball
+
+
+class BallGlyph:
+    """The simulated ball (its ground truth): shown from its first sample on."""
+
+    def __init__(self, scene: viser.SceneApi) -> None:
+        self.node = scene.add_icosphere("/ball", radius=BALL_RADIUS_M, color=BALL_RGB, subdivisions=2,
+                                        cast_shadow=False, receive_shadow=False,
+                                        position=(0.0, 0.0, BALL_RADIUS_M), visible=False)
+        self._pos: tuple[float, float] | None = None
+
+    def update(self, ball: wire.BallTruth) -> None:
+        x, y = ball.pos
+        if self._pos is None or math.hypot(x - self._pos[0], y - self._pos[1]) > 0.001:
+            self.node.position = (x, y, BALL_RADIUS_M)
+            self._pos = (x, y)
+        if not self.node.visible:
+            self.node.visible = True
+
+
 class RobotGlyph:
     """One robot's scene nodes; created when its liveliness token appears, removed when it vanishes."""
 
