@@ -239,14 +239,16 @@ class ContactPhysics:
         if ball is not None:
             self.data.qpos[self._ball_qpos:self._ball_qpos + 2] = ball_at
         mujoco.mj_forward(self.model, self.data)
-        self.torque = np.zeros((n, 2))       # motor torques after the lag, N·m
-        self.wheel_speed = np.zeros((n, 2))  # rad/s
-        self.wheel_angle = np.zeros((n, 2))  # rad, as the encoders see it
+        # Rows: left wheels, right wheels; a column a robot.
+        self.torque = np.zeros((2, n))       # motor torques after the lag, N·m
+        self.wheel_speed = np.zeros((2, n))  # rad/s
+        self.wheel_angle = np.zeros((2, n))  # rad, as the encoders see it
+        self._cmd: tuple[np.ndarray, np.ndarray, np.ndarray | None] = (np.zeros(n), np.zeros(n), None)
         self._noise = odometry_noise_m2pm
         self._rng = np.random.default_rng(seed)
         tau = robot.motor_time_constant_s
         self._lag = 1.0 if tau == 0 else 1.0 - math.exp(-dt_s / tau)
-        self._grip = np.full((n, 2), params.wheel_friction * robot.mass_kg * GRAVITY_MPS2 / 2)  # mu N per wheel
+        self._grip = params.wheel_friction * robot.mass_kg * GRAVITY_MPS2 / 2  # mu N per wheel
         R, L, J = robot.wheel_radius_m, robot.half_base_m, params.wheel_inertia_kgm2
         m, inertia = robot.mass_kg, robot.inertia_kgm2
         # How a wheel's slip speed answers its own force (the wheel and the body both give way)
@@ -289,7 +291,7 @@ class ContactPhysics:
 
     def encoder_counts(self, i: int) -> tuple[int, int]:
         scale = self.robot.encoder_counts_per_rev / (2 * math.pi)
-        left, right = self.wheel_angle[i]
+        left, right = self.wheel_angle[0, i], self.wheel_angle[1, i]
         return math.floor(left * scale), math.floor(right * scale)
 
     def contacts(self) -> list[tuple[str, str]]:
@@ -299,93 +301,119 @@ class ContactPhysics:
 
     # -- one step ------------------------------------------------------------------------
 
-    def step(self, commands: Sequence[tuple[float, float] | None],
+    def command(self, commands: Sequence[tuple[float, float] | None]) -> None:
+        """Robot ``i``'s (left, right) torque command (N·m) from now on, or None: its driver holds the wheels."""
+        n = len(self.keys)
+        left, right, hold = np.zeros(n), np.zeros(n), np.zeros(n)
+        for i, command in enumerate(commands):
+            if command is None:
+                hold[i] = 1.0
+            else:
+                left[i], right[i] = command
+        self._cmd = (left, right, hold if hold.any() else None)
+
+    def step(self, commands: Sequence[tuple[float, float] | None] | None = None,
              effects: Sequence[Effects] | None = None) -> None:
+        """One physics step; ``commands`` as for :meth:`command` (None: the last ones)."""
+        if commands is not None:
+            self.command(commands)
         robot, dt = self.robot, self.dt_s
         R, L, J, lim = robot.wheel_radius_m, robot.half_base_m, self.params.wheel_inertia_kgm2, robot.torque_max_nm
         m, inertia = robot.mass_kg, robot.inertia_kgm2
         qpos, qvel = self.data.qpos, self.data.qvel
         h = qpos[self._qpos + 2]
-        vx, vy, w = qvel[self._dof], qvel[self._dof + 1], qvel[self._dof + 2]
+        dx, dy, dw = self._dof, self._dof + 1, self._dof + 2
+        vx, vy, w = qvel[dx], qvel[dy], qvel[dw]
         c, s = np.cos(h), np.sin(h)
         v = vx * c + vy * s
-        u = -vx * s + vy * c
-        ground = np.stack([v - L * w, v + L * w], axis=1)  # each wheel's contact point, forward speed
+        u = vy * c - vx * s
+        ground_l, ground_r = v - L * w, v + L * w  # each wheel's contact point, forward speed
+        torque, speed = self.torque, self.wheel_speed  # rows: left, right
 
         # Motors: the command (or the driver's hold on the wheel speed), lagged and saturated.
-        hold_gain = R * R * 0.5 * m / HOLD_TIME_S
-        cmd = np.empty_like(self.torque)
-        for i, command in enumerate(commands):
-            cmd[i] = (-hold_gain * self.wheel_speed[i]) if command is None else command
-        np.clip(cmd, -lim, lim, out=cmd)
-        self.torque += (cmd - self.torque) * self._lag
+        cmd_l, cmd_r, hold = self._cmd
+        if hold is not None:
+            hold_gain = R * R * 0.5 * m / HOLD_TIME_S
+            cmd_l = cmd_l + hold * (-hold_gain * speed[0] - cmd_l)
+            cmd_r = cmd_r + hold * (-hold_gain * speed[1] - cmd_r)
+        torque[0] += (np.minimum(np.maximum(cmd_l, -lim), lim) - torque[0]) * self._lag
+        torque[1] += (np.minimum(np.maximum(cmd_r, -lim), lim) - torque[1]) * self._lag
 
-        grip = self._grip
-        blocked = np.zeros_like(self.torque, dtype=bool)
-        force_ext = np.zeros((len(self.keys), 3))  # world Fx, Fy, Mz from disturbances
+        grip_l = grip_r = self._grip
+        blocked_l = blocked_r = None
+        fx = fy = mz = 0.0
         if effects is not None:
-            grip = grip.copy()
+            n = len(self.keys)
+            blocked_l, blocked_r = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+            slip_l, slip_r, fx, fy, mz = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
             for i, e in enumerate(effects):
                 if e is NO_EFFECTS:
                     continue
-                blocked[i] = (e.blocked_left, e.blocked_right)
-                grip[i] *= (1.0 - e.slip_left, 1.0 - e.slip_right)
-                ix, iy = e.impulse_world_ns
-                fx, fy = e.force_world_n
-                force_ext[i] = (fx + ix / dt, fy + iy / dt, e.angular_impulse_nms / dt)
+                blocked_l[i], blocked_r[i] = e.blocked_left, e.blocked_right
+                slip_l[i], slip_r[i] = e.slip_left, e.slip_right
+                fx[i] = e.force_world_n[0] + e.impulse_world_ns[0] / dt
+                fy[i] = e.force_world_n[1] + e.impulse_world_ns[1] / dt
+                mz[i] = e.angular_impulse_nms / dt
+            grip_l, grip_r = self._grip * (1.0 - slip_l), self._grip * (1.0 - slip_r)
 
         # Tyres: the forces that stop both wheels slipping this step, solved together,
         # then limited by friction.  A blocked wheel does not turn: its force is the
-        # ground's drag on a locked wheel.
-        omega = np.where(blocked, 0.0, self.wheel_speed)
-        slip = R * omega - ground  # m/s
-        drive = np.where(blocked, 0.0, R * self.torque / J)  # the motor's push on the slip, per second
-        rhs = slip / dt + drive
-        a = np.where(blocked, self._a - R * R / J, self._a)  # a locked wheel gives no way itself
+        # ground's drag on a locked wheel, which gives no way itself.
+        rhs_l = (R * speed[0] - ground_l) / dt + R * torque[0] / J
+        rhs_r = (R * speed[1] - ground_r) / dt + R * torque[1] / J
+        a_l = a_r = self._a
+        if blocked_l is not None:
+            rhs_l = np.where(blocked_l, -ground_l / dt, rhs_l)
+            rhs_r = np.where(blocked_r, -ground_r / dt, rhs_r)
+            a_l = np.where(blocked_l, self._a - R * R / J, self._a)
+            a_r = np.where(blocked_r, self._a - R * R / J, self._a)
         b = self._b
-        det = a[:, 0] * a[:, 1] - b * b
-        f_left = (rhs[:, 0] * a[:, 1] - b * rhs[:, 1]) / det
-        f_right = (a[:, 0] * rhs[:, 1] - b * rhs[:, 0]) / det
-        force = np.stack([f_left, f_right], axis=1)
-        limited = np.clip(force, -grip, grip)
+        det = a_l * a_r - b * b
+        f_l = (rhs_l * a_r - b * rhs_r) / det
+        f_r = (a_l * rhs_r - b * rhs_l) / det
+        lim_l = np.minimum(np.maximum(f_l, -grip_l), grip_l)
+        lim_r = np.minimum(np.maximum(f_r, -grip_r), grip_r)
         # One wheel at its limit: the other's no-slip force given that one (then its own limit).
-        redo = limited != force
-        only = redo[:, 0] ^ redo[:, 1]
-        if only.any():
-            other = np.where(redo[:, 0], 1, 0)
-            rows = np.nonzero(only)[0]
-            for i in rows:
-                k = other[i]
-                j = 1 - k
-                force[i, k] = (rhs[i, k] - b * limited[i, j]) / a[i, k]
-            limited = np.clip(force, -grip, grip)
-        force = limited
+        at_l, at_r = lim_l != f_l, lim_r != f_r
+        if (at_l ^ at_r).any():
+            redo_r = np.minimum(np.maximum((rhs_r - b * lim_l) / a_r, -grip_r), grip_r)
+            redo_l = np.minimum(np.maximum((rhs_l - b * lim_r) / a_l, -grip_l), grip_l)
+            lim_r = np.where(at_l & ~at_r, redo_r, lim_r)
+            lim_l = np.where(at_r & ~at_l, redo_l, lim_l)
+        f_l, f_r = lim_l, lim_r
 
         # Wheels turn with what the motor gives and the ground takes.
-        spin = np.where(blocked, 0.0, self.wheel_speed + dt * (self.torque - force * R) / J)
-        travel = spin * dt
-        self.wheel_speed = spin
-        self.wheel_angle += travel
+        spin_l = speed[0] + dt * (torque[0] - f_l * R) / J
+        spin_r = speed[1] + dt * (torque[1] - f_r * R) / J
+        if blocked_l is not None:
+            spin_l = np.where(blocked_l, 0.0, spin_l)
+            spin_r = np.where(blocked_r, 0.0, spin_r)
+        speed[0], speed[1] = spin_l, spin_r
+        angle = self.wheel_angle
+        angle[0] += spin_l * dt
+        angle[1] += spin_r * dt
         if self._noise > 0.0:
-            self.wheel_angle += (math.sqrt(self._noise) * np.sqrt(np.abs(travel * R))
-                                 * self._rng.standard_normal(travel.shape) / R)
+            travel = self.wheel_speed * dt
+            angle += (math.sqrt(self._noise) * np.sqrt(np.abs(travel * R))
+                      * self._rng.standard_normal(travel.shape) / R)
 
         # Sideways: the grip that keeps the robot on its wheels' line (u' = F/m - v w), limited
         # by the friction the wheels have left after driving.
-        lateral_need = m * (-u / dt + v * w) - (-force_ext[:, 0] * s + force_ext[:, 1] * c)
-        left_over = np.sqrt(np.maximum(grip * grip - force * force, 0.0)).sum(axis=1)
-        lateral = np.clip(lateral_need, -left_over, left_over)
+        need = m * (v * w - u / dt) - (fy * c - fx * s)
+        left_over = (np.sqrt(np.maximum(grip_l * grip_l - f_l * f_l, 0.0))
+                     + np.sqrt(np.maximum(grip_r * grip_r - f_r * f_r, 0.0)))
+        lateral = np.minimum(np.maximum(need, -left_over), left_over)
 
         # Rolling and gear losses, as in the ideal model (Coulomb friction never reverses motion).
-        longitudinal = force.sum(axis=1) - robot.viscous_linear_nspm * v
-        moment = L * (force[:, 1] - force[:, 0]) - robot.viscous_angular_nmsprad * w
-        longitudinal -= np.sign(v) * np.minimum(robot.coulomb_force_n, np.abs(v) * m / dt)
-        moment -= np.sign(w) * np.minimum(robot.coulomb_moment_nm, np.abs(w) * inertia / dt)
+        longitudinal = (f_l + f_r - robot.viscous_linear_nspm * v
+                        - np.sign(v) * np.minimum(robot.coulomb_force_n, np.abs(v) * (m / dt)))
+        moment = (L * (f_r - f_l) - robot.viscous_angular_nmsprad * w
+                  - np.sign(w) * np.minimum(robot.coulomb_moment_nm, np.abs(w) * (inertia / dt)))
 
         applied = self.data.qfrc_applied
-        applied[self._dof] = longitudinal * c - lateral * s + force_ext[:, 0]
-        applied[self._dof + 1] = longitudinal * s + lateral * c + force_ext[:, 1]
-        applied[self._dof + 2] = moment + force_ext[:, 2]
+        applied[dx] = longitudinal * c - lateral * s + fx
+        applied[dy] = longitudinal * s + lateral * c + fy
+        applied[dw] = moment + mz
         if self._ball_dof < 0:
             self._mj.mj_step(self.model, self.data)
             return

@@ -237,7 +237,7 @@ class FieldSim:
             items = [(body, self.scripts[key], None if key in self.braking else self.torques[key])
                      for key, body in self.bodies.items()]
         else:
-            commands = [None if key in self.braking else self.torques[key] for key in self.keys]
+            world.command([None if key in self.braking else self.torques[key] for key in self.keys])
             scripted = [(i, self.scripts[key]) for i, key in enumerate(self.keys) if self.scripts[key].items]
         for step in range(step, step + steps - skip):
             t = step * dt
@@ -250,7 +250,7 @@ class FieldSim:
                     effects = [NO_EFFECTS] * len(self.keys)
                     for i, script in scripted:
                         effects[i] = script.effects(t, dt, world.state(i)[0])
-                world.step(commands, effects)
+                world.step(None, effects)
                 continue
             for body, script, commanded in items:
                 torque = body.holding_torques() if commanded is None else commanded

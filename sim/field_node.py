@@ -140,25 +140,19 @@ class FieldNode:
         return on_torque
 
     def _on_disturb(self, sample) -> None:  # a Zenoh thread: never raise
-        try:
-            msg = wire.Disturb.decode(sample.payload.to_bytes())
-            if (msg.team, msg.id) not in self.sim.keys:
-                raise ValueError("no such robot here")
-        except Exception:
-            self._count_bad()
-            return
-        try:
-            self._disturbs.put_nowait(msg)
-        except queue.Full:
-            with self._lock:
-                self._dropped += 1
+        self._enqueue(sample, wire.Disturb.decode, lambda msg: (msg.team, msg.id) in self.sim.keys)
 
     def _on_place_ball(self, sample) -> None:  # a Zenoh thread: never raise
+        self._enqueue(sample, wire.PlaceBall.decode, lambda msg: self.sim.geometry.contains(*msg.pos))
+
+    def _enqueue(self, sample, decode: Callable[[bytes], object], acceptable: Callable[[object], bool]) -> None:
+        """Queue a decoded message for the loop, or count it bad (undecodable, or not for this field)."""
         try:
-            msg = wire.PlaceBall.decode(sample.payload.to_bytes())
-            if not self.sim.geometry.contains(*msg.pos):
-                raise ValueError("off the field")
+            msg = decode(sample.payload.to_bytes())
+            ok = acceptable(msg)
         except Exception:
+            ok = False
+        if not ok:
             self._count_bad()
             return
         try:

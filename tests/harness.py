@@ -43,7 +43,7 @@ class Process:
             if self._ready_text is not None and self._ready_text in line:
                 self.ready.set()
 
-    def wait_ready(self, timeout: float = TIMEOUT_S) -> None:
+    def wait_ready(self, timeout: float = 2 * TIMEOUT_S) -> None:  # a process start on a loaded machine
         if not self.ready.wait(timeout):
             raise TimeoutError(f"{self.args[0]} not ready after {timeout} s: {self.lines[-5:]}")
 
