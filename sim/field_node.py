@@ -309,6 +309,8 @@ def main(args: argparse.Namespace) -> int:
     """Run the field until SIGINT or SIGTERM; 2 on bad arguments, 1 if the network cannot be joined."""
     try:
         robots = parse_robots(args.robots)
+        if args.ball and args.physics != "mujoco":
+            raise ValueError("--ball needs contact physics: add --physics mujoco")
         if args.write_model:
             return _write_model(robots, args)
         mjcf = None
@@ -319,8 +321,6 @@ def main(args: argparse.Namespace) -> int:
                 mjcf = Path(args.model).read_text()
             except OSError as exc:
                 raise ValueError(f"cannot read {args.model}: {exc.strerror}") from None
-        if args.ball and args.physics != "mujoco":
-            raise ValueError("--ball needs contact physics: add --physics mujoco")
         net = net_from_args(args, listen_default=True)
         node = FieldNode(net, robots, seed=args.seed, vision_rate_hz=args.vision_rate,
                          vision_latency_s=args.vision_latency, vision_noise_m=args.vision_noise,
@@ -354,7 +354,8 @@ def _write_model(robots: Sequence[RobotKey], args: argparse.Namespace) -> int:
         raise ValueError("--write-model writes the MuJoCo model: add --physics mujoco")
     cfg = default_config()
     try:
-        Path(args.write_model).write_text(field_mjcf(robots, cfg.robot, cfg.field))
+        Path(args.write_model).write_text(field_mjcf(robots, cfg.robot, cfg.field,
+                                                     ball=BallParams() if args.ball else None))
     except OSError as exc:
         raise ValueError(f"cannot write {args.write_model}: {exc.strerror}") from None
     print(f"field: wrote the MuJoCo model of {len(robots)} robots to {args.write_model}", file=sys.stderr)

@@ -176,6 +176,9 @@ def test_the_field_refuses_a_model_without_mujoco_physics(tmp_path):
     done = subprocess.run([sys.executable, "-m", "racbot.client.cli", "field", "--robots", "blue:0",
                            "--model", str(path)], capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and "add --physics mujoco" in done.stderr
+    done = subprocess.run([sys.executable, "-m", "racbot.client.cli", "field", "--robots", "blue:0", "--ball"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "--ball needs contact physics" in done.stderr
     with pytest.raises(ValueError, match="physics must be one of ideal, mujoco"):
         FieldSim([BLUE], physics="bullet")
 
