@@ -149,7 +149,21 @@ class Watch:
     def wait(self, predicate, timeout: float = TIMEOUT_S, what: str = "condition"):
         with self.cond:
             if not self.cond.wait_for(predicate, timeout):
-                raise AssertionError(f"timed out waiting for {what}")
+                raise AssertionError(f"timed out waiting for {what}; {self.describe()}")
+
+    def describe(self) -> str:
+        """What each robot last said about itself, for a failure's message."""
+        parts = []
+        for robot, s in sorted(self.states.items()):
+            loop = s.get("loop", {})
+            truth = self.truth.get(robot, {})
+            parts.append(f"{robot}: mode {s.get('mode')} pose {[round(v, 3) for v in s.get('pose', ())]} "
+                         f"target {s.get('target')} vel_desired {[round(v, 3) for v in s.get('vel_desired', ())]} "
+                         f"torque {[round(v, 3) for v in s.get('torque', ())]} truth "
+                         f"{[round(v, 3) for v in truth.get('pose', ())]} v {truth.get('vel')} "
+                         f"ticks {loop.get('ticks')} overruns {loop.get('overruns')} "
+                         f"late p99 {loop.get('lateness_p99')}")
+        return " | ".join(parts) or "no robot state received"
 
     def event(self, robot: str, kind: str, seq=None, since: int = 0, timeout: float = TIMEOUT_S) -> dict:
         found: list[dict] = []
