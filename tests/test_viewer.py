@@ -584,8 +584,11 @@ def test_fig3a_replay_arrives_at_the_origin_against_the_cable(page, watch):
     press(page, "Fig. 3A")
     done = page.locator("p", has_text="Fig. 3A").filter(has_text="done")
     sync_api.expect(done).to_be_visible(timeout=45_000)  # to the start (~3 s), then 6 s
-    watch.wait(lambda: watch.at_rest_at(ROBOT, 0.0, 0.0), what="blue/0 at rest within 1 cm of (0, 0)")
-    assert abs(math.remainder(watch.truth[ROBOT]["pose"][2], 2 * math.pi)) < math.radians(2)
+    # "At rest" is also true while it still turns in place (seen beside a demo: 0.25 rad to go):
+    # arrived means in place, facing +x, and not turning.
+    watch.wait(lambda: watch.at_rest_at(ROBOT, 0.0, 0.0) and abs(watch.truth[ROBOT]["vel"][1]) < 0.02
+               and abs(math.remainder(watch.truth[ROBOT]["pose"][2], 2 * math.pi)) < math.radians(2),
+               what="blue/0 at rest within 1 cm of (0, 0), facing +x within 2 degrees")
 
 
 def _moving(watch: Watch, robot: str) -> bool:
