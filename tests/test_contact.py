@@ -206,9 +206,12 @@ def test_racbot_field_on_mujoco_serves_robots_that_arrive_and_cannot_pass_each_o
                 watch.wait(lambda: watch.truth["blue/0"]["pose"][0] > 1.0, what="blue/0 at yellow/0")
                 closest = []
                 deadline = time.monotonic() + 3.0
-                while time.monotonic() < deadline:  # watch the contact for 3 s of field time
-                    closest.append(watch.truth["yellow/0"]["pose"][0] - watch.truth["blue/0"]["pose"][0])
+                while time.monotonic() < deadline:  # watch the contact for 3 s
+                    blue_t, yellow_t = watch.truth["blue/0"], watch.truth["yellow/0"]
+                    if blue_t["t"] == yellow_t["t"]:  # the same field tick: a loaded machine delivers them apart
+                        closest.append(yellow_t["pose"][0] - blue_t["pose"][0])
                     watch.wait(lambda n=len(watch.state_log): len(watch.state_log) > n, what="a new state")
+                assert closest, "no field tick seen with both robots' truth"
                 blue.halt()
             assert min(closest) > 2 * R_BODY - 0.01  # never through it
         finally:
