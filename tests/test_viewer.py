@@ -657,16 +657,19 @@ def test_push_drag_block_and_clear_act_on_the_simulated_robot(page, watch):
     page.get_by_label("speed (m/s)", exact=True).fill("0.3")
     page.get_by_label("drive", exact=True).check()
     watch.wait(lambda: watch.truth[ROBOT]["vel"][0] > 0.2, what="blue/0 driving")
+    with watch.cond:
+        start = len(watch.truth_log[ROBOT])
     before = press(page, "block left wheel 1 s")
     wait_answer(page, "blue/0 disturbance block_wheel(side=left, duration=1 s) sent to the field", after=before)
     # The controller keeps its heading, so the free wheel stops too: the robot stalls, then drives on.
-    watch.wait(lambda: watch.truth[ROBOT]["vel"][0] < 0.1, what="blue/0 stalled by its blocked left wheel")
-    try:
-        watch.wait(lambda: watch.truth[ROBOT]["vel"][0] > 0.25, what="blue/0 driving again after the block")
-    except AssertionError as exc:
-        st = watch.states[ROBOT]
-        raise AssertionError(f"{exc}: mode {st.mode}, truth {watch.truth[ROBOT]}, ref {st.ref}, "
-                             f"fault {st.fault_reason}, last answer {answer(page)!r}") from None
+    # A slow page can show the answer after the stall is over: look at every truth since the press.
+    speeds: list[float] = []
+
+    def stalled_then_driving() -> bool:  # called with watch.cond held
+        speeds.extend(m["vel"][0] for _, m in watch.truth_log[ROBOT][start + len(speeds):])
+        stall = next((i for i, v in enumerate(speeds) if v < 0.1), None)
+        return stall is not None and max(speeds[stall:]) > 0.25
+    watch.wait(stalled_then_driving, what="blue/0 stalled by its blocked left wheel, then driving again")
     page.get_by_label("drive", exact=True).uncheck()
     watch.wait(lambda: watch.states[ROBOT]["mode"] == "halted", what="blue/0 timed out and halted")
 
