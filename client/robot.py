@@ -42,6 +42,9 @@ _SILENT_MIN_S = 3.0
 _RENEWAL_SEQS_KEPT = 64
 
 
+_ACTUATORS = ("kick", "dribble")  # commands that leave the motion as it is
+
+
 class _Renewal:
     """Re-sends one setVelocity every ttl/3 on a daemon thread until stopped."""
 
@@ -68,7 +71,7 @@ class _Renewal:
             self._answered_s = time.monotonic()
         elif event.kind == "rejected" and ours:
             self.stop(f"renewal rejected: {event.reason}")
-        elif event.kind == "accepted" and not ours:
+        elif event.kind == "accepted" and not ours and event.command not in _ACTUATORS:
             self.stop(f"superseded by {event.command or 'a command'} seq={event.seq}")
         elif event.kind == "fault":
             self.stop(f"fault: {event.reason}")
@@ -290,7 +293,7 @@ class Robot:
                 return Outcome(True, event.reason or "arrived", seq, True, event)
             if event.kind == "rejected" and event.seq == seq:
                 return Outcome(True, f"rejected after acceptance: {event.reason}", seq, False, event)
-            if event.kind == "accepted" and event.seq != seq:
+            if event.kind == "accepted" and event.seq != seq and event.command not in _ACTUATORS:
                 return Outcome(True, f"superseded by {event.command or 'a command'} seq={event.seq}", seq, False,
                                event)
             if event.kind == "fault":
@@ -372,6 +375,27 @@ class Robot:
         self._stop_renewal("halt", join=True)
         seq = self.field.next_seq()
         return self._exchange("halt", seq, wire.encode_halt(seq))
+
+    def kick(self, speed: float, *, ttl: float = wire.DEFAULT_KICK_TTL_S) -> Outcome:
+        """Arm the kicker: the ball leaves at ``speed`` [m/s] the first time it is at the kicker face.
+
+        The robot rejects speeds above the SSL's 6.5 m/s (``wire.KICK_MAX_MPS``)
+        with a reason.  It stays armed for ``ttl`` s; the robot then sends a
+        ``kicked`` event when it fires, or ``timeout`` when the ttl ran out
+        first; a halt or a fault disarms it.  Returns the robot's answer; the
+        motion the robot is carrying out goes on.
+        """
+        check_finite(speed=speed)
+        check_timeout("ttl", ttl)
+        seq = self.field.next_seq()
+        return self._exchange("kick", seq, wire.encode_kick(speed, seq=seq, ttl=ttl))
+
+    def dribble(self, on: bool = True) -> Outcome:
+        """Switch the dribbler on (or off); a halt or a fault switches it off.  Returns the robot's answer."""
+        if not isinstance(on, bool):
+            raise TypeError(f"on must be True or False, got {on!r}")
+        seq = self.field.next_seq()
+        return self._exchange("dribble", seq, wire.encode_dribble(on, seq=seq))
 
     # --- configuration --------------------------------------------------------------
 

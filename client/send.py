@@ -34,6 +34,8 @@ followed by an ACTION, or one of the field-wide actions `list` and `halt`:
   racbot send blue/0 set-position X Y [H] [--v-max V] [--wait] [--timeout S]
   racbot send blue/0 set-velocity V ANGLE [--for S] [--ttl S]
   racbot send blue/0 halt
+  racbot send blue/0 kick SPEED [--ttl S]            arm the kicker (at most 6.5 m/s)
+  racbot send blue/0 dribble on|off
   racbot send blue/0 state                           the next state, as JSON
   racbot send blue/0 config [KEY=VALUE ...]          get or set the running config, as JSON
 
@@ -127,6 +129,16 @@ def add_send_args(subparsers: Any) -> argparse.ArgumentParser:
 
     hl = actions.add_parser("halt", parents=anywhere, help="brake and hold")
 
+    kk = actions.add_parser("kick", parents=anywhere,
+                            help=f"arm the kicker at SPEED [m/s] (at most {wire.KICK_MAX_MPS}): it fires when "
+                                 "the ball is at the kicker face")
+    kk.add_argument("speed", type=_finite, metavar="SPEED")
+    kk.add_argument("--ttl", type=_seconds, default=wire.DEFAULT_KICK_TTL_S, metavar="S",
+                    help=f"stay armed at most S seconds (default {wire.DEFAULT_KICK_TTL_S}, at most {wire.MAX_TTL_S})")
+
+    db = actions.add_parser("dribble", parents=anywhere, help="switch the dribbler on or off")
+    db.add_argument("on", choices=("on", "off"))
+
     st = actions.add_parser("state", parents=anywhere, help="print the next state as JSON")
     st.add_argument("--timeout", type=_seconds, default=2.0, metavar="S", help="give up after S seconds (default 2)")
 
@@ -134,7 +146,7 @@ def add_send_args(subparsers: Any) -> argparse.ArgumentParser:
     cf.add_argument("changes", nargs="*", metavar="KEY=VALUE", help="e.g. kinematic.k_x_ps=5.0")
     cf.add_argument("--timeout", type=_seconds, default=2.0, metavar="S", help="give up after S seconds (default 2)")
 
-    for leaf in (sp, sv, hl, st, cf):
+    for leaf in (sp, sv, hl, kk, db, st, cf):
         leaf.set_defaults(func=send)
     return parser
 
@@ -150,7 +162,8 @@ def send(args: argparse.Namespace) -> int:
 
     Shape: ``racbot send [OPTIONS] TARGET [ACTION] [ARGS] [OPTIONS]``.
     TARGET is a robot name ``TEAM/ID`` followed by its ACTION
-    (``set-position``, ``set-velocity``, ``halt``, ``state``, ``config``), or
+    (``set-position``, ``set-velocity``, ``halt``, ``kick``, ``dribble``, ``state``,
+    ``config``), or
     a field-wide action on its own: ``list``, ``halt --team T`` / ``halt --all``.
     The network options (``--connect``, ``--prefix``, ...) and
     ``--answer-timeout`` may come before TARGET or after the action.
@@ -315,6 +328,14 @@ def _halt(field: Field, args: argparse.Namespace) -> int:
     return _print_outcome(_robot(field, args).halt())
 
 
+def _kick(field: Field, args: argparse.Namespace) -> int:
+    return _print_outcome(_robot(field, args).kick(args.speed, ttl=args.ttl))
+
+
+def _dribble(field: Field, args: argparse.Namespace) -> int:
+    return _print_outcome(_robot(field, args).dribble(args.on == "on"))
+
+
 def _state(field: Field, args: argparse.Namespace) -> int:
     robot = _robot(field, args)
     try:
@@ -378,6 +399,8 @@ _HANDLERS: dict[str, Callable[[Field, argparse.Namespace], int]] = {
     "set-position": _set_position,
     "set-velocity": _set_velocity,
     "halt": _halt,
+    "kick": _kick,
+    "dribble": _dribble,
     "state": _state,
     "config": _config,
 }

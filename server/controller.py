@@ -7,7 +7,8 @@ absolute encoder counts ``(left, right)``, the vision poses and the commands
 received since the last tick; between ticks ``fault``, ``recover`` and
 ``reconfigure``.  Outputs: wheel torques (N·m) or ``brake`` (hold the
 wheels), a :class:`Snapshot` of the state and the :class:`ControllerEvent` list
-(accepted, rejected, arrived, halted, timeout, fault).
+(accepted, rejected, arrived, halted, timeout, fault, kicked); the kicker's
+armed kick and the dribbler (:mod:`racbot.server.kicker`).
 
 The command modes are a table, ``TRANSITIONS[(mode, command)] -> mode``; a
 command with no entry leaves the mode unchanged and is rejected with the
@@ -30,7 +31,9 @@ Safety, whatever the reference, the estimate or the clock do
 - ``fault`` holds the wheels (``TickResult.brake``) and says why
   (``Snapshot.fault_reason``);
 - of many motion commands in one tick every one is answered in order, but
-  only the last one accepted is planned.
+  only the last one accepted is planned;
+- halting, halted and fault disarm the kicker and stop the dribbler, and
+  refuse kick and dribble.
 """
 
 from __future__ import annotations
@@ -43,10 +46,11 @@ from typing import Iterable, NamedTuple
 
 from racbot.server.adaptive import AdaptiveChannel, ChannelParams
 from racbot.server.allocation import wheel_torques
-from racbot.wire.commands import Command, Halt, SetPosition, SetVelocity
+from racbot.wire.commands import Command, Dribble, Halt, Kick, SetPosition, SetVelocity
 from racbot.server.geometry import Pose, VisionPose, pose_error, wrap_angle
 from racbot.server.config import ControllerConfig
 from racbot.server.estimator import EstimatorStats, PoseEstimator
+from racbot.server.kicker import REFUSED_STOPPED, Kicker
 from racbot.server.kinematic import OutputLimiter, TerminalRegulator, kanayama
 from racbot.server.planner import Planner, Reference
 
@@ -66,6 +70,7 @@ _IDLE, _POSITION, _VELOCITY = Mode.IDLE, Mode.POSITION, Mode.VELOCITY
 _HALTING, _HALTED, _FAULT = Mode.HALTING, Mode.HALTED, Mode.FAULT
 _INACTIVE = frozenset((Mode.IDLE, Mode.FAULT))  # no reference is tracked
 _FOLLOWED = frozenset((Mode.POSITION, Mode.HALTING, Mode.HALTED))  # a lagging reference is re-planned
+_STOPPED = frozenset((Mode.HALTING, Mode.HALTED, Mode.FAULT))  # the kicker is disarmed, the dribbler off
 
 COMMAND_NAMES: dict[type, str] = {SetPosition: "setPosition", SetVelocity: "setVelocity", Halt: "halt"}
 
@@ -160,6 +165,8 @@ class TickResult(NamedTuple):
     snapshot: Snapshot
     events: tuple[ControllerEvent, ...]
     brake: bool = False  # the drive must hold the wheels still (in fault, or just after a stall; torques 0)
+    kick: tuple[int, float] | None = None  # the armed kick: (kick id, speed m/s); None: disarmed
+    dribble: bool = False                  # the dribbler is on
 
 
 def _channel_params(cfg: ControllerConfig, angular: bool) -> ChannelParams:
@@ -209,6 +216,7 @@ class Controller:
         self._stale_run = 0        # fresh frames applied in a row since the stall
         self._fault_reason: str | None = None
         self._replans = 0
+        self.kicker = Kicker()
         self._derive()
         if initial_pose is not None:
             self.planner.hold(now_s, initial_pose)
@@ -284,6 +292,7 @@ class Controller:
     def _enter_fault(self, reason: str) -> None:
         self.mode = _FAULT
         self._fault_reason = reason
+        self.kicker.stop()
         self._anchor_pending = False
         self._stale_since_s = None
         self._drop_motion()
@@ -333,6 +342,13 @@ class Controller:
         earlier one would be replaced before the reference is ever sampled."""
         last = None
         for command in commands:
+            if isinstance(command, (Kick, Dribble)):
+                if self.mode in _STOPPED:
+                    events.append(ControllerEvent(now_s, "rejected", command.seq,
+                                                  REFUSED_STOPPED.format(mode=self.mode.value)))
+                else:
+                    events.append(ControllerEvent(now_s, "accepted", command.seq, self.kicker.take(now_s, command)))
+                continue
             reason = self._refuse(command)
             if reason is not None:
                 events.append(ControllerEvent(now_s, "rejected", command.seq, reason))
@@ -423,10 +439,24 @@ class Controller:
 
     def tick(self, now_s: float, encoder_counts: tuple[int, int],
              vision: Iterable[VisionPose] = (), commands: Iterable[Command] = (),
-             encoder_time_s: float | None = None) -> TickResult:
+             encoder_time_s: float | None = None, kicked: int = 0) -> TickResult:
         """One control step at ``now_s`` (monotonic seconds).  ``encoder_time_s``: when the
         counts were sampled, if the drive knows (a networked drive delivers them at its own
-        rate); default ``now_s``."""
+        rate); default ``now_s``.  ``kicked``: the id of the last kick the drive fired."""
+        result = self._motion(now_s, encoder_counts, vision, commands, encoder_time_s)
+        kicker = self.kicker
+        if not kicker.active:
+            kicker.update(now_s, kicked)
+            return result
+        if self.mode in _STOPPED:
+            kicker.stop()
+        done = kicker.update(now_s, kicked)
+        events = result.events + tuple(ControllerEvent(now_s, *e) for e in done) if done else result.events
+        return result._replace(events=events, kick=kicker.kick, dribble=kicker.dribble)
+
+    def _motion(self, now_s: float, encoder_counts: tuple[int, int], vision: Iterable[VisionPose],
+                commands: Iterable[Command], encoder_time_s: float | None) -> TickResult:
+        """The motion part of :meth:`tick`: estimate, mode, reference, control, torques."""
         cfg = self.config
         robot = cfg.robot
         last_tick = self._last_t

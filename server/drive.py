@@ -28,6 +28,7 @@ class EncoderReading(NamedTuple):
     t_s: float  # when the counts were sampled (the caller's clock)
     left: int
     right: int
+    kicked: int = 0  # the id of the last kick the kicker fired (0: none)
 
 
 class Drive(Protocol):
@@ -37,8 +38,12 @@ class Drive(Protocol):
     def read(self, now_s: float) -> EncoderReading | None:
         """The newest encoder counts, or None before the first."""
 
-    def write(self, now_s: float, torque_left_nm: float, torque_right_nm: float, brake: bool = False) -> None:
-        """Apply these wheel torques from now on; ``brake``: hold the wheels still instead."""
+    def write(self, now_s: float, torque_left_nm: float, torque_right_nm: float, brake: bool = False,
+              kick: tuple[int, float] | None = None, dribble: bool = False) -> None:
+        """Apply these wheel torques from now on; ``brake``: hold the wheels still instead.
+
+        ``kick``: the armed kick ``(id, speed m/s)``, fired at most once per id when the
+        ball is at the kicker face (None: disarmed); ``dribble``: the dribbler runs."""
 
     def vision(self, now_s: float) -> list[VisionPose]:
         """Vision poses of this robot the drive itself observed (usually none)."""

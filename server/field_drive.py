@@ -58,13 +58,14 @@ class FieldDrive:
                 self.bad_payloads += 1
             else:
                 self._clock.observe(enc.t, received_s)
-                self._reading = EncoderReading(self._clock.to_local(enc.t), enc.left, enc.right)
+                self._reading = EncoderReading(self._clock.to_local(enc.t), enc.left, enc.right, enc.kicked)
                 self.last_data_s = received_s
         return self._reading
 
-    def write(self, now_s: float, torque_left_nm: float, torque_right_nm: float, brake: bool = False) -> None:
+    def write(self, now_s: float, torque_left_nm: float, torque_right_nm: float, brake: bool = False,
+              kick: tuple[int, float] | None = None, dribble: bool = False) -> None:
         self._pub.put(wire.Torque(time.time(), torque_left_nm, torque_right_nm, brake=brake,
-                                  hold=self.hold_s).encode())
+                                  hold=self.hold_s, kick=kick, dribble=dribble).encode())
 
     def vision(self, now_s: float) -> list[VisionPose]:
         return []

@@ -47,7 +47,7 @@ import zenoh
 
 from racbot.wire import codec as wire
 from racbot.wire.net import NetConfig, add_net_args, event_publisher, net_from_args, open_session, stream_publisher
-from racbot.wire.commands import Command, Halt
+from racbot.wire.commands import Command, Dribble, Halt, Kick
 from racbot.server.geometry import VisionPose
 from racbot.server.config import ConfigError, ControllerConfig, default_config, flatten, load_config, with_changes
 from racbot.server.controller import COMMAND_NAMES, Controller, ControllerEvent, Mode, Snapshot, TickResult
@@ -401,8 +401,9 @@ class RobotNode:
         vision, sent = self._vision_poses()
         vision += self.drive.vision(now)
         result = self.controller.tick(now, (reading.left, reading.right), vision, commands,
-                                      encoder_time_s=reading.t_s)
-        self.drive.write(now, result.torque_left_nm, result.torque_right_nm, brake=result.brake)
+                                      encoder_time_s=reading.t_s, kicked=reading.kicked)
+        self.drive.write(now, result.torque_left_nm, result.torque_right_nm, brake=result.brake,
+                         kick=result.kick, dribble=result.dribble)
         if sent:  # vision-to-estimate: frame sent -> estimate updated and torques out (UNIX clocks)
             done = self._wall_clock()
             self._vision_latency.extend(done - t for t in sent)
@@ -558,8 +559,11 @@ def _check_unique(session: zenoh.Session, alive_key: str, who: str) -> None:
                                       "stop that process first, or pick another --id")
 
 
+_NAMES: dict[type, str] = {**COMMAND_NAMES, Kick: "kick", Dribble: "dribble"}
+
+
 def _name(command: Command) -> str:
-    return COMMAND_NAMES[type(command)]
+    return _NAMES[type(command)]
 
 
 # --- racbot robot ---------------------------------------------------------------------

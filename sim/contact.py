@@ -19,7 +19,17 @@ here, per wheel, in the body frame (left wheel 1, right 2, half base L):
   ``c v`` and Coulomb ``F_c sgn v``, and their angular twins).
 
 Encoders count the wheel's turns, so a spinning or skidding wheel shows in
-them the way it does on a real robot.  Inputs, outputs and disturbances are
+them the way it does on a real robot.
+
+Each robot has a flat kicker and a dribbler at its front (heading +x in its
+frame).  The ball is at the kicker face when its centre is within
+``kicker_reach_m`` of touching the robot's front and within half the
+kicker's width of its centre line.  An armed kick fires there once: the ball
+leaves at the robot's own velocity plus the kick speed along the heading.
+The dribbler, running, pulls a ball at the face onto the centre line of the
+face with a spring and damper (at most ``dribbler_force_n``): the ball
+follows the robot as it drives and turns, and the robot feels the
+reaction.  Inputs, outputs and disturbances are
 those of :class:`~racbot.sim.body.RobotBody`; nothing here reads a clock or
 touches the network.  ``field_mjcf`` writes the model as MJCF text a user
 can read and edit (``racbot field --physics mujoco --write-model PATH``).
@@ -54,10 +64,16 @@ class ContactParams:
     wall_height_m: float = 0.1           # SSL field walls
     wall_thickness_m: float = 0.05
     contact_time_constant_s: float = 0.004  # MuJoCo solref: stiff, but at least 2 physics steps
+    kicker_width_m: float = 0.07         # the flat kicker face (SSL robots: 60-80 mm)
+    kicker_reach_m: float = 0.01         # the ball this close to touching the face is at it
+    dribbler_force_n: float = 0.5        # the most the dribbler pulls the ball with
+    dribbler_stiffness_npm: float = 40.0  # its spring: ~30 rad/s with the 46 g ball
+    dribbler_damping_nspm: float = 2.8    # and damper: about critical
 
     def __post_init__(self) -> None:
         for name in ("wheel_friction", "wheel_inertia_kgm2", "body_height_m", "wall_height_m",
-                     "wall_thickness_m", "contact_time_constant_s"):
+                     "wall_thickness_m", "contact_time_constant_s", "kicker_width_m", "kicker_reach_m",
+                     "dribbler_force_n", "dribbler_stiffness_npm", "dribbler_damping_nspm"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"ContactParams.{name} must be finite and > 0, got {value!r}")
@@ -244,6 +260,11 @@ class ContactPhysics:
         self.wheel_speed = np.zeros((2, n))  # rad/s
         self.wheel_angle = np.zeros((2, n))  # rad, as the encoders see it
         self._cmd: tuple[np.ndarray, np.ndarray, np.ndarray | None] = (np.zeros(n), np.zeros(n), None)
+        # The kickers: each robot's armed kick (id, speed) or None, its dribbler, the last kick id fired.
+        self._kicks: list[tuple[int, float] | None] = [None] * n
+        self._dribbling = np.zeros(n, dtype=bool)
+        self.kicked = [0] * n
+        self.kicks = 0  # kicks fired on this field
         self._noise = odometry_noise_m2pm
         self._rng = np.random.default_rng(seed)
         tau = robot.motor_time_constant_s
@@ -288,6 +309,15 @@ class ContactPhysics:
         """A kick or a bounce: the ball slides again from ``speed``."""
         self._ball_switch = self.ball_params.k_switch * speed
         self._ball_rolling = speed == 0.0
+
+    def kicker(self, i: int, kick: tuple[int, float] | None, dribble: bool) -> None:
+        """Robot ``i``'s armed kick ``(id, speed m/s)`` (None: disarmed) and dribbler, from now on.
+
+        A kick id fires at most once; ``kicked[i]`` is the last one robot ``i`` fired."""
+        if kick is not None and not (math.isfinite(kick[1]) and kick[1] > 0):
+            raise ValueError(f"kicker: the kick speed must be finite and > 0, got {kick[1]!r}")
+        self._kicks[i] = None if kick is None or kick[0] == self.kicked[i] else kick
+        self._dribbling[i] = dribble
 
     def encoder_counts(self, i: int) -> tuple[int, int]:
         scale = self.robot.encoder_counts_per_rev / (2 * math.pi)
@@ -417,8 +447,11 @@ class ContactPhysics:
         if self._ball_dof < 0:
             self._mj.mj_step(self.model, self.data)
             return
-        # The ball: the carpet's two-phase deceleration, never reversing it.
         ball, d = self.ball_params, self._ball_dof
+        dribble = (0.0, 0.0)
+        if self._dribbling.any() or any(k is not None for k in self._kicks):
+            dribble = self._kickers(qpos, qvel, c, s)
+        # The ball: the carpet's two-phase deceleration, never reversing it.
         bvx, bvy = float(qvel[d]), float(qvel[d + 1])
         speed = math.hypot(bvx, bvy)
         if not self._ball_rolling and speed <= self._ball_switch:
@@ -427,11 +460,57 @@ class ContactPhysics:
         slowed = max(0.0, speed - decel * dt)
         if speed > 0.0:
             push = ball.mass_kg * (slowed - speed) / dt / speed
-            applied[d], applied[d + 1] = push * bvx, push * bvy
+            applied[d], applied[d + 1] = push * bvx + dribble[0], push * bvy + dribble[1]
         else:
-            applied[d] = applied[d + 1] = 0.0
+            applied[d], applied[d + 1] = dribble
         self._mj.mj_step(self.model, self.data)
         after_x, after_y = float(self.data.qvel[d]), float(self.data.qvel[d + 1])
         expected = (bvx * slowed / speed, bvy * slowed / speed) if speed > 0.0 else (0.0, 0.0)
+        if dribble != (0.0, 0.0):
+            expected = (expected[0] + dribble[0] * dt / ball.mass_kg, expected[1] + dribble[1] * dt / ball.mass_kg)
         if math.hypot(after_x - expected[0], after_y - expected[1]) > BOUNCE_MPS:
             self._ball_leaves(math.hypot(after_x, after_y))  # hit (or was hit by) something
+
+    def _kickers(self, qpos: np.ndarray, qvel: np.ndarray, c: np.ndarray, s: np.ndarray) -> tuple[float, float]:
+        """Fire the armed kicks that have the ball at their face; the dribblers' pull on the ball (N).
+
+        Sets the ball's velocity if a kick fires, and the dribbling robots' reaction forces."""
+        p, ball, d = self.params, self.ball_params, self._ball_dof
+        bx, by = float(qpos[self._ball_qpos]), float(qpos[self._ball_qpos + 1])
+        x, y = qpos[self._qpos], qpos[self._qpos + 1]
+        ahead = (bx - x) * c + (by - y) * s   # the ball in each robot's frame
+        side = (by - y) * c - (bx - x) * s
+        touch = self.robot.body_radius_m + ball.radius_m
+        at_face = (ahead >= self.robot.body_radius_m) & (ahead <= touch + p.kicker_reach_m) \
+            & (np.abs(side) <= p.kicker_width_m / 2)
+        if not at_face.any():
+            return 0.0, 0.0
+        dx, dy, dw = self._dof, self._dof + 1, self._dof + 2
+        for i in np.flatnonzero(at_face):
+            kick = self._kicks[i]
+            if kick is None:
+                continue
+            self._kicks[i] = None
+            self.kicked[i] = kick[0]
+            self.kicks += 1
+            vx = float(qvel[dx[i]]) + kick[1] * float(c[i])
+            vy = float(qvel[dy[i]]) + kick[1] * float(s[i])
+            qvel[d], qvel[d + 1] = vx, vy
+            self._ball_leaves(math.hypot(vx, vy))
+            return 0.0, 0.0  # the ball has left every face
+        fx = fy = 0.0
+        applied = self.data.qfrc_applied
+        for i in np.flatnonzero(at_face & self._dribbling):
+            # Where the face holds the ball, and how fast that point moves (v + w x r).
+            ci, si, w = float(c[i]), float(s[i]), float(qvel[dw[i]])
+            hx, hy = float(x[i]) + touch * ci, float(y[i]) + touch * si
+            hvx, hvy = float(qvel[dx[i]]) - w * touch * si, float(qvel[dy[i]]) + w * touch * ci
+            gx = p.dribbler_stiffness_npm * (hx - bx) + p.dribbler_damping_nspm * (hvx - float(qvel[d]))
+            gy = p.dribbler_stiffness_npm * (hy - by) + p.dribbler_damping_nspm * (hvy - float(qvel[d + 1]))
+            norm = math.hypot(gx, gy)
+            if norm > p.dribbler_force_n:
+                gx, gy = gx * p.dribbler_force_n / norm, gy * p.dribbler_force_n / norm
+            applied[dx[i]] -= gx
+            applied[dy[i]] -= gy
+            fx, fy = fx + gx, fy + gy
+        return fx, fy

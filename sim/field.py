@@ -177,6 +177,20 @@ class FieldSim:
         self._check_key(key)
         self.braking.add(key)
 
+    def set_kicker(self, key: RobotKey, kick: tuple[int, float] | None, dribble: bool) -> None:
+        """One robot's armed kick ``(id, speed m/s)`` (None: disarmed) and dribbler, from now on.
+
+        Only a field with a ball (MuJoCo physics) has something to kick: on the
+        ideal one the kicker never fires."""
+        self._check_key(key)
+        if self.world is not None:
+            self.world.kicker(self.world.index[key], kick, dribble)
+
+    def kicked(self, key: RobotKey) -> int:
+        """The id of the last kick the robot's kicker fired (0: none)."""
+        self._check_key(key)
+        return self.world.kicked[self.world.index[key]] if self.world is not None else 0
+
     def encoder(self, key: RobotKey) -> tuple[int, int]:
         """Whole (left, right) encoder counts since the field started."""
         self._check_key(key)
@@ -356,9 +370,11 @@ class SimDrive:
         self.field.advance(now_s - self._t0)
         left, right = self.field.encoder(self.KEY)
         self.last_data_s = now_s
-        return EncoderReading(self._t0 + self.field.now_s, left, right)
+        return EncoderReading(self._t0 + self.field.now_s, left, right, self.field.kicked(self.KEY))
 
-    def write(self, now_s: float, torque_left_nm: float, torque_right_nm: float, brake: bool = False) -> None:
+    def write(self, now_s: float, torque_left_nm: float, torque_right_nm: float, brake: bool = False,
+              kick: tuple[int, float] | None = None, dribble: bool = False) -> None:
+        self.field.set_kicker(self.KEY, kick, dribble)
         if brake:
             self.field.brake(self.KEY)
             self._coast_at = None

@@ -92,9 +92,12 @@ class FieldNode:
             raise ValueError(f"torque_timeout_s must be > 0 s, got {torque_timeout_s!r}")
         self._torque_timeout_s = torque_timeout_s
         # Every key present from the start: callbacks replace values, never resize the dict.
-        # (left N·m, right N·m, time.monotonic() of receipt, brake, hold s or inf); never received: -inf.
-        self._torques: dict[RobotKey, tuple[float, float, float, bool, float]] = {
-            key: (0.0, 0.0, -math.inf, False, math.inf) for key in self.robots}
+        # (left N·m, right N·m, time.monotonic() of receipt, brake, hold s or inf, kick, dribble);
+        # never received: -inf.
+        self._torques: dict[RobotKey, tuple[float, float, float, bool, float, tuple[int, float] | None, bool]] = {
+            key: (0.0, 0.0, -math.inf, False, math.inf, None, False) for key in self.robots}
+        self._kickers: dict[RobotKey, tuple[tuple[int, float] | None, bool]] = {key: (None, False)
+                                                                               for key in self.robots}
         self._trips = 0
         self._tripped: set[RobotKey] = set()  # braked by the watchdog (not merely silent since the start)
         self._disturbs: queue.Queue[wire.Disturb | wire.PlaceBall] = queue.Queue(maxsize=disturb_queue)
@@ -134,7 +137,7 @@ class FieldNode:
                 tq = wire.Torque.decode(sample.payload.to_bytes())
                 # One atomic store; the loop reads the newest.
                 self._torques[key] = (tq.left, tq.right, time.monotonic(), tq.brake,
-                                      math.inf if tq.hold is None else tq.hold)
+                                      math.inf if tq.hold is None else tq.hold, tq.kick, tq.dribble)
             except Exception:
                 self._count_bad()
         return on_torque
@@ -202,7 +205,7 @@ class FieldNode:
             t_sim = self.t0_unix + sim.now_s
             for key, pub in self._encoder_pubs.items():
                 left, right = sim.encoder(key)
-                pub.put(wire.Encoder(t_sim, left, right).encode())
+                pub.put(wire.Encoder(t_sim, left, right, sim.kicked(key)).encode())
             frames = sim.arrived_frames(now_s)
             for f in frames:
                 self._vision_pub.put(wire.VisionFrame(
@@ -231,10 +234,16 @@ class FieldNode:
                 time.sleep(max(0.0, -lag))
 
     def _apply_torques(self, now_mono: float) -> None:
-        """The motor drivers: fresh torques drive the wheels, held ones past their ``hold`` coast, stale ones brake."""
+        """The motor drivers: fresh torques drive the wheels, held ones past their ``hold`` coast, stale ones brake.
+
+        The kicker and dribbler follow the newest Torque while it is fresh; a stale one disarms them."""
         sim, timeout = self.sim, self._torque_timeout_s
-        for key, (left, right, received, brake, hold) in self._torques.items():
+        for key, (left, right, received, brake, hold, kick, dribble) in self._torques.items():
             age = now_mono - received
+            kicker = (kick, dribble) if age <= timeout else (None, False)
+            if kicker != self._kickers[key]:
+                self._kickers[key] = kicker
+                sim.set_kicker(key, *kicker)
             if age <= timeout:
                 if key in self._tripped:
                     self._tripped.discard(key)

@@ -28,6 +28,7 @@ from racbot.server.controller import Controller, ControllerEvent, Mode, Snapshot
 from racbot.server.geometry import Pose
 from racbot.sim.body import BodyState, RobotBody
 from racbot.sim.camera import Camera, CameraParams
+from racbot.sim.contact import BallParams
 from racbot.sim.disturbances import Script
 from racbot.sim.field import FieldSim
 
@@ -77,6 +78,7 @@ class Lockstep:
     odometry_noise_m2pm: float = 0.0
     known_start: bool = False
     physics: str = "ideal"  # or "mujoco": the FieldSim's physics (sim.contact)
+    ball: BallParams | None = None  # a ball on the centre spot (MuJoCo physics only)
 
     def __post_init__(self) -> None:
         ratio = self.physics_rate_hz / self.config.control_rate_hz
@@ -87,7 +89,7 @@ class Lockstep:
                               robot_params=self.true_robot or self.config.robot, camera_params=self.camera_params,
                               scripts={ROBOT_KEY: self.script}, seed=self.seed, physics_rate_hz=self.physics_rate_hz,
                               max_catch_up_s=1.0, odometry_noise_m2pm=self.odometry_noise_m2pm,
-                              field=self.config.field, physics=self.physics)
+                              field=self.config.field, physics=self.physics, ball=self.ball)
         self.controller = Controller(self.config, initial_pose=self.initial_pose if self.known_start else None)
         self._commands: list[tuple[float, Command]] = []
 
@@ -120,6 +122,7 @@ class Lockstep:
         body = sim.bodies.get(ROBOT_KEY)
         truth = BodyState()  # a MuJoCo world's robot, copied out each tick
         next_progress = 0.0
+        kicker_on = False  # the kicker was armed or the dribbler on last tick
         start = round(sim.now_s / dt)
         end = start + int(round(duration_s * self.physics_rate_hz))
         for step in range(-(-start // spt) * spt, end, spt):  # every tick in [start, end)
@@ -134,7 +137,10 @@ class Lockstep:
             due = []
             while commands and commands[0][0] <= t + 1e-12:
                 due.append(commands.pop(0)[1])
-            result = controller.tick(t, sim.encoder(ROBOT_KEY), vision, due)
+            result = controller.tick(t, sim.encoder(ROBOT_KEY), vision, due, kicked=sim.kicked(ROBOT_KEY))
+            if result.kick is not None or result.dribble or kicker_on:
+                sim.set_kicker(ROBOT_KEY, result.kick, result.dribble)
+                kicker_on = result.kick is not None or result.dribble
             # A fault asks the motor drivers to hold the wheels (TickResult.brake).
             if result.brake:
                 sim.brake(ROBOT_KEY)

@@ -27,7 +27,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from racbot.wire import codec as wire
-from racbot.wire.commands import Halt, SetPosition, SetVelocity
+from racbot.wire.commands import Dribble, Halt, Kick, SetPosition, SetVelocity
 
 # protocol.md's bounds, written out so that a test fails if the code drifts from the document.
 MAX_DEPTH = 8
@@ -45,6 +45,8 @@ DECODERS: dict[str, tuple[Callable[[bytes], Any], type | tuple[type, ...], int]]
     "setPosition": (partial(wire.decode_command, "setPosition"), SetPosition, 1024),
     "setVelocity": (partial(wire.decode_command, "setVelocity"), SetVelocity, 1024),
     "halt": (partial(wire.decode_command, "halt"), Halt, 1024),
+    "kick": (partial(wire.decode_command, "kick"), Kick, 1024),
+    "dribble": (partial(wire.decode_command, "dribble"), Dribble, 1024),
     "unknown command": (partial(wire.decode_command, "jump"), (), 1024),  # never succeeds
     "VisionFrame": (wire.VisionFrame.decode, wire.VisionFrame, 16384),
     "State": (wire.State.decode, wire.State, 16384),
@@ -76,6 +78,8 @@ VALID: dict[str, bytes] = {
     "setPosition": wire.encode_set_position(1.0, -0.5, 1.5, seq=7, v_max=1.0),
     "setVelocity": wire.encode_set_velocity(0.3, 1.3, seq=8, ttl=0.5),
     "halt": wire.encode_halt(seq=9),
+    "kick": wire.encode_kick(4.5, seq=11, ttl=2.0),
+    "dribble": wire.encode_dribble(True, seq=12),
     "unknown command": wire.encode_halt(seq=10),
     "VisionFrame": wire.VisionFrame(12, 1, 1797000000.5, 1797000000.54,
                                     (wire.Detection("blue", 0, 1.0, 2.0, 0.5, 0.9),
@@ -83,8 +87,8 @@ VALID: dict[str, bytes] = {
                                     (wire.BallDetection(0.3, -0.2, 0.8),)).encode(),
     "State": STATE.encode(),
     "Event": wire.Event(1797000000.25, "rejected", 7, "setPosition: missing field 'y'", "setPosition").encode(),
-    "Torque": packed({"t": 1.0, "tau": [0.1, -0.2], "brake": True}),
-    "Encoder": wire.Encoder(1.0, 12, -40).encode(),
+    "Torque": packed({"t": 1.0, "tau": [0.1, -0.2], "brake": True, "kick": [3, 4.5], "dribble": True}),
+    "Encoder": wire.Encoder(1.0, 12, -40, kicked=3).encode(),
     "Truth": wire.Truth(1.0, "yellow", 1, (0.5, 0.5, 3.0), (0.0, 1.0)).encode(),
     "Disturb": wire.Disturb("drag", "blue", 1, force=1.5, anchor=(-3.0, 2.0), duration=4.0).encode(),
     "BallTruth": wire.BallTruth(1.0, (0.2, -0.1), (3.0, 0.5)).encode(),
@@ -437,10 +441,10 @@ GOLDEN = [
      "state: field 'loop': 'ticks' must be a finite number, got 'many'"),
     ("State", packed({**BASE["State"], "fault_reason": 3}), "state: field 'fault_reason' must be a string, got 3"),
     ("Event", packed({**BASE["Event"], "kind": "exploded"}),
-     "event: field 'kind' must be one of accepted, rejected, arrived, halted, timeout, fault, got 'exploded'"),
+     "event: field 'kind' must be one of accepted, rejected, arrived, halted, timeout, fault, kicked, got 'exploded'"),
     ("Event", packed({**BASE["Event"], "seq": "7"}), "event: field 'seq' must be an integer, got '7'"),
     ("Event", packed({**BASE["Event"], "command": "jump"}),
-     "event: field 'command' must be one of setPosition, setVelocity, halt, got 'jump'"),
+     "event: field 'command' must be one of setPosition, setVelocity, halt, kick, dribble, got 'jump'"),
     ("Truth", packed({}), "truth: missing field 't'"),
     ("Truth", packed({**BASE["Truth"], "pose": 5}), "truth: field 'pose' must be a list of 3 numbers, got 5"),
     ("Torque", packed({**BASE["Torque"], "tau": [math.inf, 0.0]}), "torque: field 'tau' must be finite, got inf"),

@@ -343,14 +343,14 @@ def test_the_field_applies_a_torque_for_its_hold_then_coasts_then_brakes():
     node = FieldNode(NetConfig(listen=(f"tcp/127.0.0.1:{free_port()}",), connect=(), mode="router",
                                prefix="holdtest"), [B0], camera_params=EXACT, seed=1)
     try:
-        node._torques[B0] = (0.1, 0.1, 50.0, False, 0.02)  # arrived at t = 50 s, to hold 20 ms
+        node._torques[B0] = (0.1, 0.1, 50.0, False, 0.02, None, False)  # arrived at t = 50 s, to hold 20 ms
         node._apply_torques(50.01)
         assert node.sim.torques[B0] == (0.1, 0.1) and B0 not in node.sim.braking  # driving
         node._apply_torques(50.03)
         assert node.sim.torques[B0] == (0.0, 0.0) and B0 not in node.sim.braking  # past its hold: coasting
         node._apply_torques(50.0 + node._torque_timeout_s + 0.01)
         assert B0 in node.sim.braking  # no torque for the watchdog's timeout: braked
-        node._torques[B0] = (0.1, 0.1, 60.0, False, math.inf)  # no hold: until replaced
+        node._torques[B0] = (0.1, 0.1, 60.0, False, math.inf, None, False)  # no hold: until replaced
         node._apply_torques(60.2)
         assert node.sim.torques[B0] == (0.1, 0.1) and B0 not in node.sim.braking
     finally:

@@ -111,7 +111,7 @@ class SilentDrive:
     def read(self, now_s):
         return None
 
-    def write(self, now_s, left, right, brake=False):
+    def write(self, now_s, left, right, brake=False, kick=None, dribble=False):
         if not brake:  # braking (at shutdown) is allowed; driving is not
             raise AssertionError("no torque may be sent before the drive has answered")
 

@@ -41,7 +41,7 @@ def test_key_table_matches_the_code():
         k.command("blue", 3, "halt"), k.team_halt("blue"), k.all_halt(), k.state("blue", 3),
         k.event("blue", 3), k.alive("blue", 3), k.config("blue", 3), k.sim_torque("blue", 3),
         k.sim_encoder("blue", 3), k.sim_truth("blue", 3), k.sim_disturb(), k.sim_alive(),
-        k.sim_ball_truth(), k.sim_ball_place(),
+        k.sim_ball_truth(), k.sim_ball_place(), k.command("blue", 3, "kick"), k.command("blue", 3, "dribble"),
     }
     templated = {t.format(prefix="racbot").replace("<team>", "blue").replace("<id>", "3").replace("<camera>", "0")
                  for t in code_keys}
@@ -215,11 +215,13 @@ WIRE_ROWS = {
     "field name not a string": ("halt", b"\x81\x01\x02"),
     "bin or ext value": ("halt", msgpack.packb({"seq": b"abcd"}, use_bin_type=True)),
     "unknown command": ("jump", msgpack.packb({})),
+    "kick too fast": ("kick", msgpack.packb({"speed": 8.0})),
     "ttl out of range": ("setVelocity", msgpack.packb({"v": 0.3, "angle": 0.0, "ttl": 9.0})),
     "v_max not positive": ("setPosition", msgpack.packb({"x": 1.0, "y": 1.0, "v_max": -1.0})),
 }
 # The rows the controller answers (the payload decoded; the command cannot be honoured now).
-CONTROLLER_ROWS = {"target outside the field", "too fast", "no pose yet", "wrong mode"}
+CONTROLLER_ROWS = {"target outside the field", "too fast", "no pose yet", "wrong mode",
+                   "kick or dribble while stopped"}
 
 
 def test_every_wire_level_rejection_row_is_exactly_what_the_decoder_says():

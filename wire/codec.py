@@ -29,7 +29,7 @@ from typing import Any, Mapping
 
 import msgpack
 
-from racbot.wire.commands import Halt, SetPosition, SetVelocity
+from racbot.wire.commands import KICK_MAX_MPS, Dribble, Halt, Kick, SetPosition, SetVelocity
 # The key expressions are the contract's too: re-exported, so ``codec.Keys`` is ``keys.Keys``.
 from racbot.wire.keys import (COMMANDS, DEFAULT_PREFIX, KEY_TABLE, MAX_ROBOT_ID, TEAMS, Keys,  # noqa: F401
                               _ELLIPSIS, _type_name, check_robot, describe)
@@ -42,16 +42,20 @@ MAX_FRAME_BYTES = 16 * 1024
 # setVelocity ttl: default when absent, and the largest accepted.
 DEFAULT_TTL_S = 0.5
 MAX_TTL_S = 5.0
+# kick ttl: how long the kicker stays armed, by default (at most MAX_TTL_S too).
+DEFAULT_KICK_TTL_S = 1.0
 
 # The fields each command may carry (protocol.md's command tables are checked against these).
 COMMAND_FIELDS: dict[str, tuple[str, ...]] = {
     "setPosition": ("x", "y", "h", "seq", "v_max", "ver"),
     "setVelocity": ("v", "angle", "seq", "ttl", "ver"),
     "halt": ("seq", "ver"),
+    "kick": ("speed", "seq", "ttl", "ver"),
+    "dribble": ("on", "seq", "ver"),
 }
 
 MODES = ("idle", "position", "velocity", "halting", "halted", "fault")
-EVENT_KINDS = ("accepted", "rejected", "arrived", "halted", "timeout", "fault")
+EVENT_KINDS = ("accepted", "rejected", "arrived", "halted", "timeout", "fault", "kicked")
 DISTURBANCES = ("block_wheel", "hide", "push", "drag", "slip", "clear")
 
 
@@ -328,7 +332,23 @@ def encode_halt(seq: int | None = None) -> bytes:
     return pack({} if seq is None else {"seq": int(seq)})
 
 
-def decode_command(name: str, data: bytes) -> SetPosition | SetVelocity | Halt:
+def encode_kick(speed: float, seq: int | None = None, ttl: float | None = None) -> bytes:
+    msg: dict[str, Any] = {"speed": float(speed)}
+    if seq is not None:
+        msg["seq"] = int(seq)
+    if ttl is not None:
+        msg["ttl"] = float(ttl)
+    return pack(msg)
+
+
+def encode_dribble(on: bool, seq: int | None = None) -> bytes:
+    msg: dict[str, Any] = {"on": bool(on)}
+    if seq is not None:
+        msg["seq"] = int(seq)
+    return pack(msg)
+
+
+def decode_command(name: str, data: bytes) -> SetPosition | SetVelocity | Halt | Kick | Dribble:
     """A command payload to the controller's command value (``name`` from the key)."""
     obj = unpack(data, MAX_COMMAND_BYTES)
     if name not in COMMAND_FIELDS:
@@ -345,6 +365,16 @@ def decode_command(name: str, data: bytes) -> SetPosition | SetVelocity | Halt:
         if not 0 < ttl <= MAX_TTL_S:
             raise r.fail(f"ttl must be in (0, {MAX_TTL_S}] s, got {describe(ttl)}")
         return SetVelocity(r.number("v"), r.number("angle"), seq=seq, ttl_s=ttl)
+    if name == "kick":
+        speed = r.number("speed")
+        if not 0 < speed <= KICK_MAX_MPS:
+            raise r.fail(f"speed must be in (0, {KICK_MAX_MPS}] m/s (the SSL limit), got {describe(speed)}")
+        ttl = r.number("ttl", DEFAULT_KICK_TTL_S)
+        if not 0 < ttl <= MAX_TTL_S:
+            raise r.fail(f"ttl must be in (0, {MAX_TTL_S}] s, got {describe(ttl)}")
+        return Kick(speed, ttl, seq=seq)
+    if name == "dribble":
+        return Dribble(r.boolean("on"), seq=seq)
     return Halt(seq=seq)
 
 
@@ -531,6 +561,9 @@ class Torque:
 
     ``hold`` (s, optional): apply them at most this long after they arrive,
     then let the wheels coast (zero torque) until the next Torque.
+    ``kick`` (optional): the armed kicker, ``(kick id, speed m/s)``: the field
+    fires each kick id at most once, when the ball is at the kicker face.
+    ``dribble``: the dribbler is on.
     """
 
     t: float
@@ -538,8 +571,10 @@ class Torque:
     right: float
     brake: bool = False
     hold: float | None = None
+    kick: tuple[int, float] | None = None
+    dribble: bool = False
 
-    FIELDS = ("t", "tau", "brake", "hold", "ver")
+    FIELDS = ("t", "tau", "brake", "hold", "kick", "dribble", "ver")
 
     def encode(self) -> bytes:
         msg: dict[str, Any] = {"t": self.t, "tau": [self.left, self.right]}
@@ -547,6 +582,10 @@ class Torque:
             msg["brake"] = True
         if self.hold is not None:
             msg["hold"] = self.hold
+        if self.kick is not None:
+            msg["kick"] = [self.kick[0], self.kick[1]]
+        if self.dribble:
+            msg["dribble"] = True
         return pack(msg)
 
     @staticmethod
@@ -556,27 +595,40 @@ class Torque:
         hold = r.number("hold", default=None)
         if hold is not None and not hold > 0:
             raise DecodeError(f"torque: hold must be > 0 s, got {describe(hold)}")
-        return Torque(r.number("t"), left, right, r.boolean("brake", False), hold)
+        kick = r.obj.get("kick")
+        if kick is not None:
+            if (type(kick) is not list or len(kick) != 2 or type(kick[0]) is not int or not 0 < kick[0] <= INT64_MAX
+                    or type(kick[1]) not in (int, float) or not 0 < kick[1] <= KICK_MAX_MPS):
+                raise DecodeError("torque: kick must be [id > 0, speed in (0, "
+                                  f"{KICK_MAX_MPS}] m/s], got {describe(kick)}")
+            kick = (kick[0], float(kick[1]))
+        return Torque(r.number("t"), left, right, r.boolean("brake", False), hold, kick, r.boolean("dribble", False))
 
 
 @dataclass(frozen=True, slots=True)
 class Encoder:
-    """Field -> robot: whole encoder counts of both wheels since the field started."""
+    """Field -> robot: whole encoder counts of both wheels since the field started.
+
+    ``kicked``: the id of the last kick the robot's kicker fired (0: none yet).
+    """
 
     t: float
     left: int
     right: int
+    kicked: int = 0
 
-    FIELDS = ("t", "counts", "ver")
+    FIELDS = ("t", "counts", "kicked", "ver")
 
     def encode(self) -> bytes:
+        if self.kicked:
+            return pack({"t": self.t, "counts": [self.left, self.right], "kicked": self.kicked})
         return pack({"t": self.t, "counts": [self.left, self.right]})
 
     @staticmethod
     def decode(data: bytes) -> "Encoder":
         r = _Reader(unpack(data, MAX_COMMAND_BYTES), "encoder", Encoder.FIELDS)
         left, right = r.integers("counts", 2)
-        return Encoder(r.number("t"), left, right)
+        return Encoder(r.number("t"), left, right, r.integer("kicked", 0, lo=0))
 
 
 @dataclass(frozen=True, slots=True)

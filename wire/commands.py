@@ -1,4 +1,4 @@
-"""The motion commands a robot obeys: setPosition, setVelocity, halt.
+"""The commands a robot obeys: setPosition, setVelocity, halt (motion); kick, dribble (the kicker).
 
 Plain, validated values, the bottom of the wire contract: the codec
 (:mod:`racbot.wire.codec`) decodes bytes into them and the controller
@@ -68,4 +68,37 @@ class Halt:
     seq: int | None = None
 
 
-Command = SetPosition | SetVelocity | Halt
+# The SSL's limit on the ball's speed after a kick (m/s): the rules' 6.5 m/s.
+KICK_MAX_MPS = 6.5
+
+
+@dataclass(frozen=True, slots=True)
+class Kick:
+    """Arm the flat kicker: the ball leaves at ``speed_mps`` the first time it is at the kicker face.
+
+    The kicker stays armed for ``ttl_s`` seconds (then the robot reports a
+    timeout), until it fires, or until a halt or a fault disarms it.
+    """
+
+    speed_mps: float
+    ttl_s: float
+    seq: int | None = None
+
+    def __post_init__(self) -> None:
+        _finite(self, speed=self.speed_mps, ttl_s=self.ttl_s)
+        if not 0 < self.speed_mps <= KICK_MAX_MPS:
+            raise CommandError(f"Kick: speed must be in (0, {KICK_MAX_MPS}] m/s, got {self.speed_mps!r}")
+        if self.ttl_s <= 0:
+            raise CommandError(f"Kick: ttl must be > 0, got {self.ttl_s!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class Dribble:
+    """Switch the dribbler on or off (a halt or a fault switches it off)."""
+
+    on: bool
+    seq: int | None = None
+
+
+Motion = SetPosition | SetVelocity | Halt
+Command = SetPosition | SetVelocity | Halt | Kick | Dribble

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 DEFAULT_PREFIX = "racbot"
 TEAMS = ("blue", "yellow")
 MAX_ROBOT_ID = 15
-COMMANDS = ("setPosition", "setVelocity", "halt")
+COMMANDS = ("setPosition", "setVelocity", "halt", "kick", "dribble")
 
 _PREVIEW_CHARS = 24
 _ELLIPSIS = "\u2026"
@@ -164,6 +164,8 @@ KEY_TABLE: tuple[tuple[str, str, str], ...] = (
     ("{prefix}/robot/<team>/<id>/cmd/setPosition", "strategy", "setPosition"),
     ("{prefix}/robot/<team>/<id>/cmd/setVelocity", "strategy", "setVelocity"),
     ("{prefix}/robot/<team>/<id>/cmd/halt", "strategy, referee", "halt"),
+    ("{prefix}/robot/<team>/<id>/cmd/kick", "strategy", "kick"),
+    ("{prefix}/robot/<team>/<id>/cmd/dribble", "strategy", "dribble"),
     ("{prefix}/team/<team>/cmd/halt", "strategy, referee", "halt"),
     ("{prefix}/cmd/halt", "referee", "halt"),
     ("{prefix}/robot/<team>/<id>/state", "robot", "State"),
