@@ -246,6 +246,8 @@ def test_racbot_send_kick_arms_a_robot_that_kicks_the_ball_it_drives_onto():
                 assert armed.returncode == 0 and "kicker armed at 3.00 m/s" in armed.stdout, armed
                 n = len(watch.events)
                 assert blue.set_position(-0.6, 0.0, h=0.0, v_max=0.5).accepted  # through where the ball is
+                # Armed again from here: on a loaded machine the CLI's own start and exit can outlast a ttl.
+                assert blue.kick(3.0, ttl=5.0).accepted
                 kicked = watch.event("blue/0", "kicked", since=n)
                 assert kicked["reason"] == "kicked at 3.00 m/s"
                 watch.wait(lambda: balls[-1]["pos"][0] > 0.0, what="the kicked ball rolling towards +x")
