@@ -265,6 +265,7 @@ class ContactPhysics:
         self._dribbling = np.zeros(n, dtype=bool)
         self.kicked = [0] * n
         self.kicks = 0  # kicks fired on this field
+        self._kickers_on = False  # some kick armed or dribbler on: the step looks at the faces
         self._noise = odometry_noise_m2pm
         self._rng = np.random.default_rng(seed)
         tau = robot.motor_time_constant_s
@@ -318,6 +319,7 @@ class ContactPhysics:
             raise ValueError(f"kicker: the kick speed must be finite and > 0, got {kick[1]!r}")
         self._kicks[i] = None if kick is None or kick[0] == self.kicked[i] else kick
         self._dribbling[i] = dribble
+        self._kickers_on = bool(self._dribbling.any()) or any(k is not None for k in self._kicks)
 
     def encoder_counts(self, i: int) -> tuple[int, int]:
         scale = self.robot.encoder_counts_per_rev / (2 * math.pi)
@@ -449,7 +451,7 @@ class ContactPhysics:
             return
         ball, d = self.ball_params, self._ball_dof
         dribble = (0.0, 0.0)
-        if self._dribbling.any() or any(k is not None for k in self._kicks):
+        if self._kickers_on:
             dribble = self._kickers(qpos, qvel, c, s)
         # The ball: the carpet's two-phase deceleration, never reversing it.
         bvx, bvy = float(qvel[d]), float(qvel[d + 1])
@@ -491,6 +493,7 @@ class ContactPhysics:
             if kick is None:
                 continue
             self._kicks[i] = None
+            self._kickers_on = bool(self._dribbling.any()) or any(k is not None for k in self._kicks)
             self.kicked[i] = kick[0]
             self.kicks += 1
             vx = float(qvel[dx[i]]) + kick[1] * float(c[i])
