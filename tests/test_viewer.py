@@ -510,13 +510,19 @@ def test_click_on_the_field_sends_blue0_to_the_clicked_point(page, watch):
 
 @browser
 def test_halt_button_halts_a_moving_robot(page, watch):
-    before = go(page, 1.2, -0.5, 0.0)
-    wait_answer(page, "blue/0 setPosition(1.2 m, -0.5 m, 0 rad): accepted", after=before)
-    watch.wait(lambda: abs(watch.truth[ROBOT]["vel"][0]) > 0.2, what="blue/0 moving")
+    # A far target (about 5 m) leaves seconds of travel for the halt. The motion is read from the truth log since
+    # the press, and the halt pressed as soon as it shows: on a loaded machine the page shows its answers seconds
+    # late, and a short trip can end before the setPosition's answer appears.
+    target = (3.5, -0.5)
+    t0 = time.monotonic()
+    go(page, *target, 0.0)
+    watch.wait(lambda: any(abs(s["vel"][0]) > 0.2 for s in watch.truth_since(ROBOT, t0)), what="blue/0 moving")
     before = press(page, "halt robot")
     wait_answer(page, "blue/0 halt: accepted", after=before)
     watch.wait(lambda: watch.states[ROBOT]["mode"] == "halted", what="blue/0 halted")
     watch.wait(lambda: abs(watch.truth[ROBOT]["vel"][0]) < 0.01, what="blue/0 still")
+    pose = watch.truth[ROBOT]["pose"]
+    assert math.hypot(pose[0] - target[0], pose[1] - target[1]) > 0.3, pose  # stopped on the way, not at the end
     sync_api.expect(page.locator("code", has_text="halted").first).to_be_visible()  # the robot panel's mode
 
 
