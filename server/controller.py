@@ -26,7 +26,9 @@ Safety, whatever the reference, the estimate or the clock do
   ``replan_lag_m`` from the estimate (or ``replan_lag_rad`` in heading while
   the path runs) is planned again from the estimate (``Snapshot.replans``);
 - dt is clamped; a gap between ticks longer than ``stall_s`` drops the
-  running command and brakes (its ``halted`` event says so);
+  running command and brakes (its ``halted`` event says so); shorter gaps
+  count in real time for braking, and the recent worst one widens the
+  field boundary's lag (a starved loop still stops inside the field);
 - an encoder jump is dropped and the count window re-baselined in every mode;
 - ``fault`` holds the wheels (``TickResult.brake``) and says why
   (``Snapshot.fault_reason``);
@@ -114,6 +116,12 @@ _SPEED_WINDOW = 4
 _RATE_FILTER_S = 0.015
 # How long a robot must stay within tolerance, still, before it has arrived (s).
 _ARRIVAL_DWELL_S = 0.1
+# A starved loop (ticks late, the wheels coasting between them) plans the field boundary for
+# this many of its recent worst gaps of lag: one before the next tick can brake, one more for the
+# brake to catch up with its real-time ramp while it only acts at ticks.  The worst gap decays
+# with this time constant once the ticks come on time again (s).
+_LAG_PER_GAP = 2.0
+_GAP_PEAK_DECAY_S = 2.0
 # Reported before the first vision frame (``Snapshot.localized`` is False).
 _UNKNOWN_POSE = Pose(0.0, 0.0, 0.0)
 _HALTED_REASON = "robot stopped and holds its pose"
@@ -250,6 +258,7 @@ class Controller:
         self._period_s = 1.0 / cfg.control_rate_hz
         self._dt_min, self._dt_max = safety.dt_min_s, safety.dt_max_periods * self._period_s
         self._stall_s = safety.stall_s
+        self._gap_peak = 0.0
         self._lag2_m2, self._lag_rad = safety.replan_lag_m ** 2, safety.replan_lag_rad
         self.limiter.v_limit = lim.v_max_mps if self._cmd_v_max is None else min(lim.v_max_mps, self._cmd_v_max)
         self._a_max, self._d_max, self._alpha_max = lim.a_max_mps2, lim.d_max_mps2, lim.alpha_max_radps2
@@ -465,6 +474,14 @@ class Controller:
         dt = self._dt_min if gap < self._dt_min else (self._dt_max if gap > self._dt_max else gap)
         step = 0.0 if gap < 0.0 else (self._dt_max if gap > self._dt_max else gap)  # for the rate limits
         self._last_t = now_s
+        # The loop's recent worst gap between ticks (decaying over _GAP_PEAK_DECAY_S) sets the boundary's
+        # lag, and a brake loses speed in real time: a starved loop gets few ticks to brake in.
+        brake_step = step
+        if 0.0 <= gap <= self._stall_s:
+            peak = self._gap_peak * math.exp(-gap / _GAP_PEAK_DECAY_S)
+            self._gap_peak = gap if gap > peak else peak
+            if gap > step:
+                brake_step = gap
         events: list[ControllerEvent] = []
 
         # Odometry and the wheel-speed estimate from the encoder window.
@@ -595,7 +612,8 @@ class Controller:
 
         # Limits on the output, whatever the reference does: the active speed limit (or the
         # reference's own speed while it brakes from above it), the field boundary, the rates.
-        v_d, w_d = self.limiter.limit(v_d, w_d, ref.v, ref.w, pose, step)
+        self.limiter.lag(_LAG_PER_GAP * self._gap_peak)
+        v_d, w_d = self.limiter.limit(v_d, w_d, ref.v, ref.w, pose, step, brake_step)
         vd_rate, wd_rate = self._rates(v_d, w_d, ref, dt)
 
         force = self.channel_v.output(v_meas, v_d, vd_rate)

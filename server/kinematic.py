@@ -47,7 +47,11 @@ the turn towards a goal a few millimetres to the side never overshoots.
   ``d = d_max`` after ``τ`` of loop lag stops within ``D`` (``v τ + v²/2d = D``).
   Driving along or away from an edge is not slowed;
 - rate: ``v_d`` gains speed at most at ``a_max`` and loses it at most at
-  ``d_max``, ``ω_d`` changes at most at ``alpha_max`` (per elapsed second).
+  ``d_max``, ``ω_d`` changes at most at ``alpha_max`` (per elapsed second:
+  the clamped step for gaining speed and turning, the real gap for losing
+  speed, so a loop that ticks late still brakes at ``d_max`` in real time).
+  The controller raises ``τ`` (:meth:`OutputLimiter.lag`) while its ticks
+  come late.
   The rate limit acts last: a cap that drops (a turn towards an edge, a lower
   speed limit) is reached braking at ``d_max``, never by a step.
 """
@@ -164,7 +168,7 @@ class OutputLimiter:
     """
 
     __slots__ = ("v", "w", "v_rate", "w_rate", "v_limit", "w_limit", "_a", "_d", "_alpha", "_dtau", "_dtau2",
-                 "_two_d", "_tau", "_x_edge", "_y_edge", "_x_max", "_y_max")
+                 "_two_d", "_tau", "_tau_cfg", "_x_edge", "_y_edge", "_x_max", "_y_max")
 
     def __init__(self, limits: Limits, field: FieldParams, safety: SafetyParams) -> None:
         self.v = self.w = 0.0
@@ -179,7 +183,7 @@ class OutputLimiter:
     def configure(self, limits: Limits, field: FieldParams, safety: SafetyParams) -> None:
         self.w_limit = limits.w_max_radps
         self._a, self._d, self._alpha = limits.a_max_mps2, limits.d_max_mps2, limits.alpha_max_radps2
-        self._tau = safety.boundary_lag_s
+        self._tau_cfg = self._tau = safety.boundary_lag_s
         self._dtau = self._d * self._tau
         self._dtau2 = self._dtau * self._dtau
         self._two_d = 2.0 * self._d
@@ -190,6 +194,14 @@ class OutputLimiter:
     def reset(self, v_mps: float, w_radps: float) -> None:
         self.v, self.w = v_mps, w_radps
         self.v_rate = self.w_rate = None
+
+    def lag(self, tau_s: float) -> None:
+        """Plan the boundary for ``tau_s`` of loop lag (never less than ``boundary_lag_s``)."""
+        tau = tau_s if tau_s > self._tau_cfg else self._tau_cfg
+        if tau != self._tau:
+            self._tau = tau
+            self._dtau = self._d * tau
+            self._dtau2 = self._dtau * self._dtau
 
     def target(self, x_m: float | None, y_m: float | None) -> None:
         """Let the robot reach (x, y) even inside the margin (None: the plain edge)."""
@@ -218,9 +230,12 @@ class OutputLimiter:
             return math.inf
         return math.sqrt(self._dtau2 + self._two_d * dist) - self._dtau
 
-    def limit(self, v: float, w: float, v_ref: float, w_ref: float, pose: Pose, step_s: float
-              ) -> tuple[float, float]:
+    def limit(self, v: float, w: float, v_ref: float, w_ref: float, pose: Pose, step_s: float,
+              brake_s: float | None = None) -> tuple[float, float]:
         """Bound ``(v, w)``, desired ``step_s`` after the last output, and remember the result.
+
+        ``brake_s``: the real time since the last output, if longer (speed is lost at ``d_max``
+        over it).
 
         The speed caps are the active limits ``v_limit``, ``w_limit``, or the reference's own
         ``|v_ref|``, ``|w_ref|`` while it brakes from above them (a halt from a pushed robot).
@@ -256,7 +271,7 @@ class OutputLimiter:
                 cap = self.boundary_speed(pose, v)
                 if speed > cap:
                     v = cap if v > 0.0 else -cap
-        v0, a, d = self.v, self._a * step_s, self._d * step_s
+        v0, a, d = self.v, self._a * step_s, self._d * (step_s if brake_s is None or brake_s < step_s else brake_s)
         if v > v0:
             if v0 >= 0.0:
                 hi = v0 + a

@@ -49,6 +49,7 @@ class Rig:
     seed: int = 0
     believed_start: Pose | None = None  # the controller's initial pose (default: the true one)
     watchdog_s: float | None = WATCHDOG_S  # None: the drivers keep the last torques for ever
+    hold_s: float | None = None  # each torque drives this long, then the wheels coast (None: until the next)
     sim: FieldSim = field(init=False)
     ctrl: Controller = field(init=False)
     # Recorded at every physics step: t, x, y, h, v, w of the body.
@@ -65,6 +66,7 @@ class Rig:
         self.ctrl = Controller(self.config, initial_pose=self.believed_start or self.start)
         self.step = 0
         self.driving = True  # False: the drivers hold the wheels (a brake, or the watchdog)
+        self.coasting = False  # True: the last torque's hold ran out
         self.last_tick_s = 0.0
         self.encoder_offset = (0, 0)
         self.commands: list[tuple[float, Command]] = []
@@ -99,7 +101,10 @@ class Rig:
             sim.advance(t)  # the body at t, the camera's capture at t taken
             if self.step % steps_per_tick == 0 and not any(a <= t < b for a, b in self.frozen):
                 self.tick(t)
-            watchdog = self.watchdog_s
+            watchdog, hold = self.watchdog_s, self.hold_s
+            if self.driving and hold is not None and not self.coasting and t - self.last_tick_s >= hold:
+                sim.set_torque(KEY, 0.0, 0.0)  # the drivers' torque hold ran out: the wheels coast
+                self.coasting = True
             if self.driving and watchdog is not None and t - self.last_tick_s >= watchdog:
                 sim.brake(KEY)  # the motor drivers' watchdog
                 self.driving = False
@@ -124,6 +129,7 @@ class Rig:
         else:
             self.sim.set_torque(KEY, out.torque_left_nm, out.torque_right_nm)
         self.driving = not out.brake
+        self.coasting = False
         self.last_tick_s = t
         self.ticks.append(out.snapshot)
         self.events.extend(out.events)
@@ -491,6 +497,29 @@ def test_a_setvelocity_stops_inside_the_field(case):
     assert np.abs(tab[:, 2]).max() <= Y_EDGE - MARGIN + 0.003
     assert abs(tab[-1, 4]) < 0.01 and max(np.abs(tab[:, 1]).max() - (X_EDGE - MARGIN),
                                           np.abs(tab[:, 2]).max() - (Y_EDGE - MARGIN)) > -0.05
+
+
+# A starved loop: frozen for ``gap`` s out of every ``period`` s; each torque holds 20 ms, then the wheels coast.
+STARVED = {"frozen 30 ms in 50 ms": (0.03, 0.05), "frozen 60 ms in 100 ms": (0.06, 0.1),
+           "frozen 100 ms in 200 ms": (0.1, 0.2), "frozen 200 ms in 400 ms": (0.2, 0.4)}
+
+
+@pytest.mark.parametrize("starved", STARVED)
+@pytest.mark.parametrize("case", BOUNDARY_CASES)
+def test_a_setvelocity_stops_inside_the_field_on_a_starved_loop(case, starved):
+    # Before the fix the first two ran 0.29 m and 0.22 m past the edge towards +x: the brake lost speed only
+    # in tick time, and the boundary planned for 50 ms of lag whatever the ticks did.
+    start, command = BOUNDARY_CASES[case]
+    gap, period = STARVED[starved]
+    rig = Rig(start, hold_s=CFG.safety.torque_hold_s).at(0.1, command)
+    t = 0.3
+    while t < 4.0:
+        rig.freeze(t, t + gap)
+        t += period
+    tab = rig.run(4.0).table()
+    assert np.abs(tab[:, 4]).max() > 1.0  # it did get going
+    assert np.abs(tab[:, 1]).max() <= X_EDGE - MARGIN + 0.015, np.abs(tab[:, 1]).max()
+    assert np.abs(tab[:, 2]).max() <= Y_EDGE - MARGIN + 0.015, np.abs(tab[:, 2]).max()
 
 
 @pytest.mark.parametrize("start, angle", [(Pose(-2.0, Y_EDGE - 0.15, 0.0), 0.0),   # along the edge
