@@ -510,12 +510,12 @@ def test_click_on_the_field_sends_blue0_to_the_clicked_point(page, watch):
 
 @browser
 def test_halt_button_halts_a_moving_robot(page, watch):
-    # A far target (about 5 m) leaves seconds of travel for the halt. The motion is read from the truth log since
-    # the press, and the halt pressed as soon as it shows: on a loaded machine the page shows its answers seconds
-    # late, and a short trip can end before the setPosition's answer appears.
+    # The trip is sent from outside the page, slowly (0.3 m/s over about 5 m): the page on a loaded machine can
+    # take seconds to act on a click, and a 2 m/s trip had ended before the halt reached the robot.
     target = (3.5, -0.5)
     t0 = time.monotonic()
-    go(page, *target, 0.0)
+    watch.put(f"racbot/robot/{ROBOT}/cmd/setPosition",
+              wire.encode_set_position(*target, 0.0, seq=int(t0 * 1000) % 2**31, v_max=0.3))
     watch.wait(lambda: any(abs(s["vel"][0]) > 0.2 for s in watch.truth_since(ROBOT, t0)), what="blue/0 moving")
     before = press(page, "halt robot")
     wait_answer(page, "blue/0 halt: accepted", after=before)
