@@ -108,9 +108,13 @@ class Process:
 
 
 class Fleet:
-    """``racbot field`` listening on a free loopback port, and one ``racbot robot`` a robot."""
+    """``racbot field`` listening on a free loopback port, and one ``racbot robot`` a robot.
 
-    def __init__(self, robots: Sequence[tuple[str, int]]) -> None:
+    ``per_team``: one ``racbot robot --team T --id 0,1,...`` process a team instead; ``robots`` then maps each
+    robot to its team's process.
+    """
+
+    def __init__(self, robots: Sequence[tuple[str, int]], per_team: bool = False) -> None:
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.processes: list[Process] = []
         self.robots: dict[str, Process] = {}
@@ -118,10 +122,17 @@ class Fleet:
         try:
             self.field = self._start(["field", "--robots", spec, "--listen", self.endpoint], "listening on")
             self.field.wait_ready()
-            for team, rid in robots:
-                self.robots[f"{team}/{rid}"] = self._start(
-                    ["robot", "--team", team, "--id", str(rid), "--connect", self.endpoint], "drive field")
-            for proc in self.robots.values():
+            if per_team:
+                teams = {team: [rid for t, rid in robots if t == team] for team, _ in robots}
+                procs = {team: self._start(["robot", "--team", team, "--id", ",".join(map(str, ids)),
+                                            "--connect", self.endpoint], "drive field") for team, ids in teams.items()}
+                for team, rid in robots:
+                    self.robots[f"{team}/{rid}"] = procs[team]
+            else:
+                for team, rid in robots:
+                    self.robots[f"{team}/{rid}"] = self._start(
+                        ["robot", "--team", team, "--id", str(rid), "--connect", self.endpoint], "drive field")
+            for proc in set(self.robots.values()):
                 proc.wait_ready()
         except BaseException:
             self.close()

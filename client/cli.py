@@ -109,6 +109,7 @@ _EXAMPLES = {
   racbot field --robots blue:0 --listen tcp/127.0.0.1:7500 --vision-noise 0.005""",
     "robot": """examples:
   racbot robot --team blue --id 0                its control loop, wheels on the running field
+  racbot robot --team blue --id 0-5              six robots in one process, on one loop
   racbot robot --team blue --id 0 --drive sim    self-contained: its own simulated body, no field""",
     "view": """examples:
   racbot view                                    the field on tcp/127.0.0.1:7447, page on http://127.0.0.1:8080
@@ -140,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
                         epilog=_EXAMPLES["field"], formatter_class=argparse.RawDescriptionHelpFormatter)
     add_field_args(fd)
     fd.set_defaults(func=_field)
-    rb = sub.add_parser("robot", help="run one robot's real-time control loop",
+    rb = sub.add_parser("robot", help="run robots' real-time control loops (one, or several in one process)",
                         epilog=_EXAMPLES["robot"], formatter_class=argparse.RawDescriptionHelpFormatter)
     add_robot_args(rb)
     rb.set_defaults(func=_robot)

@@ -1,6 +1,7 @@
 """``racbot demo``: a simulated field, its robots and the viewer, all on this machine.
 
-Starts ``racbot field``, one ``racbot robot`` per robot and ``racbot view``
+Starts ``racbot field``, one ``racbot robot`` a team (all its robots in one
+process) and ``racbot view``
 as child processes on 127.0.0.1, waits until each says it is ready, prints
 the viewer's URL (it opens nothing) and runs until Ctrl-C or SIGTERM, which
 end every process it started.  A child that dies ends the demo with its
@@ -68,7 +69,7 @@ def add_demo_args(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from racbot.sim.field import parse_robots
+    from racbot.wire.keys import parse_robots
     try:
         robots = parse_robots(args.robots)
     except ValueError as exc:
@@ -91,9 +92,12 @@ def main(args: argparse.Namespace) -> int:
         children.append(field)
         if not _ready(field, stop, ended):
             return 0 if stop.is_set() else _failed(children)
-        for team, rid in robots:
-            children.append(_Child(f"robot {team}/{rid}", ["robot", "--team", team, "--id", str(rid),
-                                                            "--connect", args.endpoint, *net], f"robot {team}/{rid}: ", ended))
+        teams = {team: [rid for t, rid in robots if t == team] for team, _ in robots}
+        for team, ids in teams.items():  # one process a team runs all its robots on one loop
+            spec = ",".join(map(str, ids))
+            children.append(_Child(f"robots {team}/{spec}", ["robot", "--team", team, "--id", spec,
+                                                              "--connect", args.endpoint, *net],
+                                   f"robot {team}/{ids[0]}: ", ended))
         port = [] if args.port is None else ["--port", str(args.port)]
         children.append(_Child("viewer", ["view", "--host", args.host, *port, "--connect", args.endpoint, *net],
                                "viewer: ", ended))
@@ -108,7 +112,7 @@ def main(args: argparse.Namespace) -> int:
                 return _failed(children)
         return 0
     finally:
-        for child in reversed(children):  # viewer, robots, then the field
+        for child in reversed(children):  # viewer, robot processes, then the field
             child.stop()
 
 

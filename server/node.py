@@ -1,4 +1,4 @@
-"""The robot process: one robot's controller on the network, in real time.
+"""The robot process: robots' controllers on the network, in real time.
 
 This is the edge of the sans-I/O core: it owns the Zenoh session, the codec
 and the clocks.  The controller runs on ``time.monotonic()``; UNIX stamps
@@ -27,6 +27,15 @@ A tick that raises brakes the wheels and faults the robot; the loop goes on
 serving halts and state.  A drive that goes quiet for ``drive_timeout_s``
 faults the robot (wheels braked); when it answers again the robot holds
 where it is, ``halted``, until a new command.
+
+One process can run several robots (``racbot robot --team blue --id 0-5``):
+a :class:`RobotHost` holds what they share (the Zenoh session, one
+real-time loop ticking every robot in turn, the vision subscription, each
+frame decoded once for all of them, and the outbox); each
+:class:`RobotNode` keeps its own keys, state, events, liveliness token,
+config and drive exactly as protocol.md says, so a client cannot tell how
+robots are spread over processes.  One robot's fault or exception stops no
+other.
 """
 
 from __future__ import annotations
@@ -48,6 +57,7 @@ import zenoh
 from racbot.wire import codec as wire
 from racbot.wire.net import NetConfig, add_net_args, event_publisher, net_from_args, open_session, stream_publisher
 from racbot.wire.commands import Command, Dribble, Halt, Kick
+from racbot.wire.keys import parse_robots
 from racbot.server.geometry import VisionPose
 from racbot.server.config import ConfigError, ControllerConfig, default_config, flatten, load_config, with_changes
 from racbot.server.controller import COMMAND_NAMES, Controller, ControllerEvent, Mode, Snapshot, TickResult
@@ -146,8 +156,121 @@ def _reply(query: zenoh.Query, payload: bytes) -> None:
         query.drop()
 
 
+class RobotHost:
+    """What the robots of one process share: session, real-time loop, vision, outbox.
+
+    Vision frames are decoded once per tick for all the robots (their capture
+    times mapped onto our clock per camera) and handed to each robot as its
+    own detections.  :meth:`run` ticks every robot until ``stop`` is set,
+    then brakes them all.
+    """
+
+    def __init__(self, net: NetConfig, rate_hz: float, session: zenoh.Session | None = None,
+                 clock: Callable[[], float] = time.monotonic, name: str = "robots") -> None:
+        self.keys = wire.Keys(net.prefix)
+        self._own_session = session is None
+        self.session = session if session is not None else open_session(net)
+        self._clock = clock
+        self.robots: list[RobotNode] = []
+        self.loop = RealTimeLoop(rate_hz, self._tick, clock=clock)
+        self.outbox = Outbox(f"racbot-outbox-{name}")
+        self.stop = threading.Event()
+        self._lock = threading.Lock()
+        self._vision: deque[tuple[float, bytes]] = deque(maxlen=_VISION_INBOX)
+        self._cameras: dict[int, RemoteClock] = {}
+        self.bad_frames = 0
+        self.vision_dropped = 0      # frames pushed out of the full vision queue unread
+        self._vision_sub = self.session.declare_subscriber(self.keys.vision("*"), self._on_vision)
+
+    def check_unique(self, robots: list[tuple[str, int]]) -> None:
+        """Refuse to be a second process for any of ``robots``: someone holding its token answers."""
+        ours = {self.keys.alive(team, rid): f"{team}/{rid}" for team, rid in robots}
+        for reply in self.session.liveliness().get(self.keys.all_alive(), timeout=DUPLICATE_CHECK_S):
+            ok = getattr(reply, "ok", None)
+            if ok is not None and str(ok.key_expr) in ours:
+                key = str(ok.key_expr)
+                raise RobotAlreadyRunning(f"robot {ours[key]} is already running (its alive token {key} answers): "
+                                          "stop that process first, or pick another --id")
+
+    def _on_vision(self, sample: zenoh.Sample) -> None:
+        try:
+            item = (time.monotonic(), sample.payload.to_bytes())
+            with self._lock:
+                if len(self._vision) == _VISION_INBOX:
+                    self.vision_dropped += 1
+                self._vision.append(item)
+            self.loop.wake.set()  # fuse it now rather than up to a period later
+        except Exception as exc:  # a callback must never raise into Zenoh
+            print(f"robots: vision callback failed: {exc!r}", file=sys.stderr)
+
+    def _hand_out_vision(self) -> None:
+        """Decode the waiting frames once; give each robot of ours its detections (capture times on our clock)."""
+        mine = {(r.team, r.id): r for r in self.robots}
+        while self._vision:
+            with self._lock:
+                received_s, raw = self._vision.popleft()
+            try:
+                frame = wire.VisionFrame.decode(raw)
+            except wire.DecodeError:
+                self.bad_frames += 1
+                continue
+            age = frame.t_sent - frame.t_capture
+            camera = self._cameras.get(frame.camera)
+            if not 0.0 <= age <= _VISION_AGE_MAX_S or (camera is None and len(self._cameras) >= _MAX_CAMERAS):
+                self.bad_frames += 1
+                continue
+            if camera is None:
+                camera = self._cameras[frame.camera] = RemoteClock(_VISION_CLOCK_WINDOW_S)
+            camera.observe(frame.t_sent, received_s)
+            t_capture = camera.to_local(frame.t_capture)
+            for d in frame.robots:
+                robot = mine.get((d.team, d.id))
+                if robot is not None:
+                    robot.vision_in.append(VisionPose(t_capture, d.x, d.y, d.h))
+                    robot.vision_sent.append(frame.t_sent)
+
+    def _tick(self, early: bool) -> None:
+        if self._vision:
+            self._hand_out_vision()
+        for robot in self.robots:
+            try:
+                robot._tick(early)
+            except Exception as exc:  # _tick faults its own robot; this is the last net for the others
+                print(f"robot {robot.team}/{robot.id}: tick failed outside the control step: {exc!r}",
+                      file=sys.stderr)
+
+    def run(self) -> None:
+        """Run until ``stop`` is set, then brake every robot, publish a last state each and leave."""
+        self.loop.run(self.stop)
+        for robot in self.robots:
+            robot._request_halt()
+        end = time.monotonic() + _SHUTDOWN_BRAKE_S
+        pause = threading.Event()
+        while time.monotonic() < end:
+            self._tick(False)
+            if all(r.stopped() for r in self.robots):
+                break
+            pause.wait(self.loop.period_s)
+        for robot in self.robots:
+            robot._last_words()
+
+    def close(self) -> None:
+        for robot in self.robots:
+            robot._undeclare_inputs()
+        self._vision_sub.undeclare()
+        self.outbox.close()
+        for robot in self.robots:
+            robot._close_outputs()
+        self.loop.wake.close()
+        if self._own_session:
+            self.session.close()
+
+
 class RobotNode:
-    """One robot: controller, drive, Zenoh endpoints, real-time loop.
+    """One robot: controller, drive, Zenoh endpoints; ticked by its :class:`RobotHost`.
+
+    Without a ``host`` the robot gets one of its own (its session, loop and
+    outbox): ``run``, ``stop``, ``loop`` and ``close`` are then the host's.
 
     ``clock`` is the control clock (monotonic seconds), ``wall_clock`` the
     UNIX clock that stamps what this robot publishes; both injectable so a
@@ -158,43 +281,47 @@ class RobotNode:
                  drive_factory: Callable[[zenoh.Session, wire.Keys], Drive] | None = None,
                  state_rate_hz: float = 50.0, session: zenoh.Session | None = None,
                  clock: Callable[[], float] = time.monotonic, wall_clock: Callable[[], float] = time.time,
-                 drive_timeout_s: float = DRIVE_TIMEOUT_S) -> None:
+                 drive_timeout_s: float = DRIVE_TIMEOUT_S, host: RobotHost | None = None) -> None:
         wire.check_robot(team, robot_id)
         if not drive_timeout_s > 0:
             raise ValueError(f"drive_timeout_s must be > 0, got {drive_timeout_s!r}")
+        self._own_host = host is None
+        if host is None:
+            host = RobotHost(net, config.control_rate_hz, session=session, clock=clock, name=f"{team}-{robot_id}")
+            try:
+                host.check_unique([(team, robot_id)])
+            except BaseException:
+                host.close()
+                raise
+        elif host.loop.rate_hz != config.control_rate_hz:
+            raise ValueError(f"robot {team}/{robot_id} runs at {config.control_rate_hz} Hz, "
+                             f"its process's loop at {host.loop.rate_hz} Hz")
+        self._host = host
         self.team, self.id = team, robot_id
-        self.keys = wire.Keys(net.prefix)
+        self.keys = host.keys
         self.config = config
         self._clock, self._wall_clock = clock, wall_clock
         self.controller = Controller(config, now_s=clock())
-        self._own_session = session is None
-        self.session = session if session is not None else open_session(net)
-        try:
-            _check_unique(self.session, self.keys.alive(team, robot_id), f"{team}/{robot_id}")
-        except BaseException:
-            if self._own_session:
-                self.session.close()
-            raise
+        self.session = host.session
         factory = drive_factory or (lambda s, k: FieldDrive(s, k, team, robot_id,
                                                             hold_s=config.safety.torque_hold_s))
         self.drive: Drive = factory(self.session, self.keys)
         self.drive_timeout_s = drive_timeout_s
-        self.loop = RealTimeLoop(config.control_rate_hz, self._tick, clock=clock)
+        self.loop = host.loop
+        self.stop = host.stop
         self._state_every = max(1, round(config.control_rate_hz / state_rate_hz))
         self._min_early_gap_s = self.loop.period_s / 2
         self._scheduled = 0
         self._halts: deque[tuple[str, bytes]] = deque()
-        self._vision: deque[tuple[float, bytes]] = deque(maxlen=_VISION_INBOX)
+        self.vision_in: list[VisionPose] = []   # this robot's detections, handed out by the host
+        self.vision_sent: list[float] = []      # and their frames' send times (UNIX)
         self._config_queries: deque[zenoh.Query] = deque()
-        self._cameras: dict[int, RemoteClock] = {}
         self._lock = threading.Lock()
         # Counters (protocol.md, the state's ``loop`` map).
         self.commands_received = 0   # every command payload, on every command key
         self.commands_answered = 0   # accepted/rejected events sent for them
         self.dropped_commands = 0    # answered `rejected` at once: their queue was full
         self.rejected = 0
-        self.bad_frames = 0
-        self.vision_dropped = 0      # frames pushed out of the full vision queue unread
         self.config_queries = 0
         self.tick_errors = 0
         self._vision_latency: deque[float] = deque(maxlen=600)
@@ -204,10 +331,9 @@ class RobotNode:
         self._drive_quiet_since: float | None = None
         self._in_flight: list[Command] = []
         self._wall_offset_s = wall_clock() - clock()
-        self.stop = threading.Event()
 
         k, s = self.keys, self.session
-        self._outbox = Outbox(f"racbot-outbox-{team}-{robot_id}")
+        self._outbox = host.outbox
         self._state_pub = stream_publisher(s, k.state(team, robot_id))
         self._event_pub = event_publisher(s, k.event(team, robot_id))
         self._commands = s.declare_subscriber(f"{k.prefix}/robot/{team}/{robot_id}/cmd/*",
@@ -217,10 +343,18 @@ class RobotNode:
             s.declare_subscriber(k.command(team, robot_id, "halt"), self._on_halt),
             s.declare_subscriber(k.team_halt(team), self._on_halt),
             s.declare_subscriber(k.all_halt(), self._on_halt),
-            s.declare_subscriber(k.vision("*"), self._on_vision),
         ]
         self._queryable = s.declare_queryable(k.config(team, robot_id), self._on_config)
         self._token = s.liveliness().declare_token(k.alive(team, robot_id))
+        host.robots.append(self)
+
+    @property
+    def bad_frames(self) -> int:
+        return self._host.bad_frames
+
+    @property
+    def vision_dropped(self) -> int:
+        return self._host.vision_dropped
 
     # -- Zenoh callbacks: hand over and return ---------------------------------
 
@@ -244,15 +378,7 @@ class RobotNode:
             print(f"robot {self.team}/{self.id}: halt callback failed: {exc!r}", file=sys.stderr)
 
     def _on_vision(self, sample: zenoh.Sample) -> None:
-        try:
-            item = (time.monotonic(), sample.payload.to_bytes())
-            with self._lock:
-                if len(self._vision) == _VISION_INBOX:
-                    self.vision_dropped += 1
-                self._vision.append(item)
-            self.loop.wake.set()  # fuse it now rather than up to a period later
-        except Exception as exc:
-            print(f"robot {self.team}/{self.id}: vision callback failed: {exc!r}", file=sys.stderr)
+        self._host._on_vision(sample)
 
     def _on_config(self, query: zenoh.Query) -> None:
         try:
@@ -352,28 +478,10 @@ class RobotNode:
         self._emit(wire.Event(now_s + self._wall_offset_s, kind, seq, reason, command))
 
     def _vision_poses(self) -> tuple[list[VisionPose], list[float]]:
-        """This robot's detections in the waiting frames (capture times on our clock), and the frames' send times."""
-        poses, sent = [], []
-        while self._vision:
-            received_s, raw = self._vision.popleft()
-            try:
-                frame = wire.VisionFrame.decode(raw)
-            except wire.DecodeError:
-                self.bad_frames += 1
-                continue
-            age = frame.t_sent - frame.t_capture
-            camera = self._cameras.get(frame.camera)
-            if not 0.0 <= age <= _VISION_AGE_MAX_S or (camera is None and len(self._cameras) >= _MAX_CAMERAS):
-                self.bad_frames += 1
-                continue
-            if camera is None:
-                camera = self._cameras[frame.camera] = RemoteClock(_VISION_CLOCK_WINDOW_S)
-            camera.observe(frame.t_sent, received_s)
-            t_capture = camera.to_local(frame.t_capture)
-            for d in frame.robots:
-                if d.team == self.team and d.id == self.id:
-                    poses.append(VisionPose(t_capture, d.x, d.y, d.h))
-                    sent.append(frame.t_sent)
+        """This robot's detections handed out since the last tick, and their frames' send times."""
+        poses, sent = self.vision_in, self.vision_sent
+        if poses:
+            self.vision_in, self.vision_sent = [], []
         return poses, sent
 
     def _tick(self, early: bool) -> None:
@@ -486,8 +594,8 @@ class RobotNode:
         loop = self.loop.stats().as_dict()
         with self._lock:
             loop.update(commands_received=self.commands_received, commands_answered=self.commands_answered,
-                        dropped_commands=self.dropped_commands, vision_dropped=self.vision_dropped,
-                        config_queries=self.config_queries)
+                        dropped_commands=self.dropped_commands, config_queries=self.config_queries)
+        loop.update(vision_dropped=self.vision_dropped)
         loop.update(bad_frames=self.bad_frames, tick_errors=self.tick_errors,
                     outbox_dropped=self._outbox.dropped)
         if self.last_snapshot is not None:
@@ -517,46 +625,40 @@ class RobotNode:
     # -- lifetime ----------------------------------------------------------------------
 
     def run(self) -> None:
-        """Run until ``stop`` is set, then brake, publish a last state and leave."""
-        self.loop.run(self.stop)
-        self._brake_and_hold()
+        """Run until ``stop`` is set, then brake, publish a last state and leave (with a host of its own)."""
+        if not self._own_host:
+            raise RuntimeError(f"robot {self.team}/{self.id} runs in its host's loop: run the host")
+        self._host.run()
 
-    def _brake_and_hold(self) -> None:
+    def _request_halt(self) -> None:
         with self._lock:
             self._halts.clear()
             self._halts.append(("halt", wire.encode_halt()))
-        end = time.monotonic() + _SHUTDOWN_BRAKE_S
-        stopped = threading.Event()
-        while time.monotonic() < end:
-            self._tick(False)
-            snap = self.last_snapshot
-            if snap is None or snap.mode.value in ("halted", "idle", "fault"):
-                break
-            stopped.wait(self.loop.period_s)
+
+    def stopped(self) -> bool:
+        snap = self.last_snapshot
+        return snap is None or snap.mode.value in ("halted", "idle", "fault")
+
+    def _last_words(self) -> None:
         if self.last_snapshot is not None:
             self._publish_state(self.last_snapshot)
         self.drive.write(self._clock(), 0.0, 0.0, brake=True)
 
-    def close(self) -> None:
+    def _undeclare_inputs(self) -> None:
         self._token.undeclare()
         self._queryable.undeclare()
         for sub in self._subs:
             sub.undeclare()
-        self._outbox.close()
+
+    def _close_outputs(self) -> None:
         self.drive.close()
         self._state_pub.undeclare()
         self._event_pub.undeclare()
-        self.loop.wake.close()
-        if self._own_session:
-            self.session.close()
 
-
-def _check_unique(session: zenoh.Session, alive_key: str, who: str) -> None:
-    """Refuse to be a second process for one robot: someone holding its token answers."""
-    for reply in session.liveliness().get(alive_key, timeout=DUPLICATE_CHECK_S):
-        if getattr(reply, "ok", None) is not None:
-            raise RobotAlreadyRunning(f"robot {who} is already running (its alive token {alive_key} answers): "
-                                      "stop that process first, or pick another --id")
+    def close(self) -> None:
+        """Close the robot with its own host (a shared host closes its robots itself)."""
+        if self._own_host:
+            self._host.close()
 
 
 _NAMES: dict[type, str] = {**COMMAND_NAMES, Kick: "kick", Dribble: "dribble"}
@@ -570,9 +672,10 @@ def _name(command: Command) -> str:
 
 def add_robot_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--team", required=True, choices=wire.TEAMS)
-    p.add_argument("--id", type=int, required=True, help=f"robot id 0-{wire.MAX_ROBOT_ID}")
+    p.add_argument("--id", required=True, metavar="IDS",
+                   help=f"robot id 0-{wire.MAX_ROBOT_ID}, or several (0-5, 0,2,4): one process, one loop, runs them all")
     p.add_argument("--drive", choices=("field", "sim"), default="field",
-                   help="field: wheels simulated by `racbot field`; sim: a self-contained simulated robot")
+                   help="field: wheels simulated by `racbot field`; sim: a self-contained simulated robot (one --id)")
     p.add_argument("--config", metavar="FILE.toml", help="robot config (default: the shipped robot)")
     p.add_argument("--rate", type=float, help="control rate in Hz (default: the config's, 500)")
     p.add_argument("--start", type=float, nargs=3, metavar=("X", "Y", "H"), default=(0.0, 0.0, 0.0),
@@ -583,12 +686,22 @@ def add_robot_args(p: argparse.ArgumentParser) -> None:
     add_net_args(p)
 
 
+def robot_ids(team: str, spec: str) -> list[int]:
+    """``--id``'s value: ``"3"``, ``"0-5"`` or ``"0,2,4-6"`` -> the ids, in order (ValueError with the reason)."""
+    parts = [part.strip() for part in str(spec).split(",")]
+    if not all(parts):
+        raise ValueError(f"--id {spec!r}: expected an id, a range or a comma list (e.g. 0, 0-5, 0,2,4)")
+    return [rid for _, rid in parse_robots(",".join(f"{team}:{part}" for part in parts))]
+
+
 def main(args: argparse.Namespace) -> int:
     try:
-        wire.check_robot(args.team, args.id)
+        ids = robot_ids(args.team, args.id)
         config = load_config(args.config) if args.config else default_config()
         if args.rate:
             config = dataclasses.replace(config, control_rate_hz=float(args.rate))
+        if args.drive == "sim" and len(ids) > 1:
+            raise ValueError("--drive sim runs one self-contained robot: give one --id")
     except (ValueError, OSError) as exc:
         print(f"racbot robot: {exc}", file=sys.stderr)
         return 2
@@ -605,15 +718,21 @@ def main(args: argparse.Namespace) -> int:
     # Zenoh callbacks run on other threads: let the control loop take the GIL back
     # within 0.5 ms instead of Python's default 5 ms.
     sys.setswitchinterval(0.0005)
+    names = [f"{args.team}/{rid}" for rid in ids]
+    host = None
     try:
-        node = RobotNode(net, args.team, args.id, config, drive_factory=factory, drive_timeout_s=args.drive_timeout)
-    except RobotAlreadyRunning as exc:
+        host = RobotHost(net, config.control_rate_hz, name=f"{args.team}-{ids[0]}")
+        host.check_unique([(args.team, rid) for rid in ids])
+        for rid in ids:
+            RobotNode(net, args.team, rid, config, drive_factory=factory, drive_timeout_s=args.drive_timeout, host=host)
+    except (RobotAlreadyRunning, ValueError) as exc:
+        if host is not None:
+            host.close()
         print(f"racbot robot: {exc}", file=sys.stderr)
-        return 3
-    except ValueError as exc:
-        print(f"racbot robot: {exc}", file=sys.stderr)
-        return 2
+        return 3 if isinstance(exc, RobotAlreadyRunning) else 2
     except Exception as exc:  # zenoh.ZError: nothing listens there, an endpoint in use, a bad config file
+        if host is not None:
+            host.close()
         where = ", ".join(net.connect or net.listen)
         print(f"racbot robot: cannot join the network at {where}: {exc}\n"
               "  no field or router answers there: start one first, e.g. `racbot field --robots "
@@ -625,15 +744,18 @@ def main(args: argparse.Namespace) -> int:
     gc.freeze()
 
     def request_stop(*_: object) -> None:
-        node.stop.set()
-        node.loop.wake.set()
+        host.stop.set()
+        host.loop.wake.set()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, request_stop)
-    print(f"robot {args.team}/{args.id}: {config.control_rate_hz:.0f} Hz, drive {args.drive}, "
-          f"prefix {net.prefix}", file=sys.stderr, flush=True)
+    for name in names:
+        print(f"robot {name}: {config.control_rate_hz:.0f} Hz, drive {args.drive}, prefix {net.prefix}"
+              + (f", one process with {len(names) - 1} other robot{'s' if len(names) > 2 else ''}"
+                 if len(names) > 1 else ""), file=sys.stderr, flush=True)
     try:
-        node.run()
+        host.run()
     finally:
-        node.close()
-    print(f"robot {args.team}/{args.id}: stopped", file=sys.stderr, flush=True)
+        host.close()
+    for name in names:
+        print(f"robot {name}: stopped", file=sys.stderr, flush=True)
     return 0

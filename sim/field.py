@@ -34,7 +34,7 @@ from racbot.sim.body import NO_EFFECTS, RobotBody
 from racbot.sim.camera import Camera, CameraFrame, CameraParams
 from racbot.sim.contact import BallParams, ContactParams, ContactPhysics
 from racbot.sim.disturbances import BlockedWheel, CableDrag, Push, Script, WheelSlip
-from racbot.wire.keys import MAX_ROBOT_ID, TEAMS, check_robot
+from racbot.wire.keys import check_robot
 
 if TYPE_CHECKING:  # the simulator needs no codec: it reads a decoded Disturb's fields
     from racbot.wire.codec import Disturb
@@ -49,34 +49,6 @@ FORMATION_COLUMN_SIZE = 9  # |y| <= 2 m: well inside the 6 m wide field
 
 
 # --- robot lists and the starting formation -----------------------------------
-
-def parse_robots(spec: str) -> list[RobotKey]:
-    """``"blue:0-2,yellow:0"`` -> ``[("blue", 0), ("blue", 1), ("blue", 2), ("yellow", 0)]``."""
-    keys: list[RobotKey] = []
-    items = [item.strip() for item in spec.split(",")]
-    if not any(items):
-        raise ValueError("robots: empty list (expected e.g. 'blue:0-2,yellow:0')")
-    for item in items:
-        team, sep, ids = (part.strip() for part in item.partition(":"))
-        if not sep or not ids:
-            raise ValueError(f"robots: {item!r} is not TEAM:ID or TEAM:FIRST-LAST (e.g. 'blue:0-2')")
-        if team not in TEAMS:
-            raise ValueError(f"robots: unknown team {team!r} in {item!r} (teams: {', '.join(TEAMS)})")
-        first, dash, last = (part.strip() for part in ids.partition("-"))
-        if not first.isdigit() or (dash and not last.isdigit()):
-            raise ValueError(f"robots: bad id or range {ids!r} in {item!r} (expected N or N-M)")
-        lo, hi = int(first), int(last) if dash else int(first)
-        for rid in (lo, hi):
-            if rid > MAX_ROBOT_ID:
-                raise ValueError(f"robots: id {rid} in {item!r} is outside 0-{MAX_ROBOT_ID}")
-        if hi < lo:
-            raise ValueError(f"robots: range {ids!r} in {item!r} runs backwards")
-        for rid in range(lo, hi + 1):
-            if (team, rid) in keys:
-                raise ValueError(f"robots: {team}:{rid} is listed twice")
-            keys.append((team, rid))
-    return keys
-
 
 def formation(robots: Iterable[RobotKey]) -> dict[RobotKey, Pose]:
     """Blue on the left half facing +x, yellow on the right facing −x, 0.5 m apart in y.

@@ -40,7 +40,8 @@ from racbot.server.config import RobotParams, default_config
 from racbot.server.geometry import Pose
 from racbot.sim.camera import CameraParams
 from racbot.sim.contact import BallParams, field_mjcf
-from racbot.sim.field import PHYSICS, FieldSim, RobotKey, parse_robots
+from racbot.sim.field import PHYSICS, FieldSim, RobotKey
+from racbot.wire.keys import parse_robots
 
 # The motor drivers brake after this long without a torque: 125 ticks at 500 Hz.
 # Robot processes sharing 2 cores with a field, a viewer and a browser were

@@ -60,9 +60,14 @@ class Process:
 
 
 class Network:
-    """``racbot field`` listening on a free loopback port, and one ``racbot robot`` per robot."""
+    """``racbot field`` listening on a free loopback port, and one ``racbot robot`` per robot.
 
-    def __init__(self, robots: Sequence[tuple[str, int]], extra_field_args: Sequence[str] = ()) -> None:
+    ``per_team``: one ``racbot robot --team T --id 0,1,...`` process a team instead (``robots`` then maps
+    each robot to its team's process).
+    """
+
+    def __init__(self, robots: Sequence[tuple[str, int]], extra_field_args: Sequence[str] = (),
+                 per_team: bool = False) -> None:
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         spec = ",".join(f"{team}:{rid}" for team, rid in robots)
@@ -71,10 +76,16 @@ class Network:
             self.field = self._start(["field", "--robots", spec, "--listen", self.endpoint, *extra_field_args],
                                      "listening on")
             self.field.wait_ready()
-            self.robots = {(team, rid): self._start(["robot", "--team", team, "--id", str(rid),
-                                                     "--connect", self.endpoint], "drive field")
-                           for team, rid in robots}
-            for proc in self.robots.values():
+            if per_team:
+                teams = {team: [rid for t, rid in robots if t == team] for team, _ in robots}
+                procs = {team: self._start(["robot", "--team", team, "--id", ",".join(map(str, ids)),
+                                            "--connect", self.endpoint], "drive field") for team, ids in teams.items()}
+                self.robots = {(team, rid): procs[team] for team, rid in robots}
+            else:
+                self.robots = {(team, rid): self._start(["robot", "--team", team, "--id", str(rid),
+                                                         "--connect", self.endpoint], "drive field")
+                               for team, rid in robots}
+            for proc in set(self.robots.values()):
                 proc.wait_ready()
         except BaseException:
             self.close()

@@ -13,7 +13,8 @@ from racbot.wire import codec as wire
 from racbot.wire.net import NetConfig, command_publisher, free_port, open_session
 from racbot.server.config import default_config
 from racbot.sim.camera import CameraParams
-from racbot.sim.field import FieldSim, formation, parse_robots
+from racbot.sim.field import FieldSim, formation
+from racbot.wire.keys import parse_robots
 from racbot.sim.field_node import FieldNode, add_field_args
 
 # A camera that sees exactly: no noise, drops, outliers or jitter.

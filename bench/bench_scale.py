@@ -1,0 +1,171 @@
+"""Robots per process: one ``racbot robot`` a robot against one a team, on the same field and workload.
+
+For each fleet size (half blue, half yellow, ``racbot field`` with the ideal
+physics) the bench starts the field and the robots, once with one process a
+robot and once with one process a team (``--id 0,1,...``), waits until every
+robot is localized, then for ``--seconds`` sends every robot a setPosition
+every 2 s (to and fro in its own lane) and measures, in that window:
+
+- the robot processes' CPU (user + system, from ``/proc/PID/stat``), in cores,
+  and the field's;
+- each robot's scheduled ticks done against those due (``ticks - early_ticks``
+  from the state's ``loop`` map over the window, against rate × window), its
+  overrun fraction and its lateness p99 (the robot's own window);
+- the floor, in the same window: a bare ``time.sleep`` loop at 500 Hz in a
+  subprocess (fraction of its ticks more than one period late, and its p99).
+
+Prints one table; ``--json`` also writes the figures as one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from typing import Sequence
+
+import msgpack
+
+from _probe import PREFIX, Fleet, Probe, log, percentile
+
+RATE_HZ = 500.0
+_CLK = os.sysconf("SC_CLK_TCK")
+_FLOOR = """
+import sys, time
+from racbot.server.loop import bare_sleep_lateness
+late = bare_sleep_lateness(float(sys.argv[1]), float(sys.argv[2]))
+print(" ".join(f"{x:.6f}" for x in late))
+"""
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of ``pid`` so far."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / _CLK
+
+
+def fleet_of(n: int) -> list[tuple[str, int]]:
+    blue = (n + 1) // 2
+    return [("blue", i) for i in range(blue)] + [("yellow", i) for i in range(n - blue)]
+
+
+def lane(name: str, index: int, n: int) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Two points in the robot's own lane across the field (y spread over the robots)."""
+    y = -2.5 + 5.0 * (index + 0.5) / n
+    return (-1.5, y), (1.5, y)
+
+
+def workload(probe: Probe, names: Sequence[str], stop: threading.Event) -> int:
+    sent, seq, leg = 0, 1, 0
+    pubs = {name: probe.publisher(f"{PREFIX}/robot/{name}/cmd/setPosition") for name in names}
+    while not stop.is_set():
+        for i, name in enumerate(names):
+            x, y = lane(name, i, len(names))[leg % 2]
+            pubs[name].put(msgpack.packb({"x": x, "y": y, "h": 0.0, "seq": seq}))
+            seq += 1
+            sent += 1
+        leg += 1
+        stop.wait(2.0)
+    return sent
+
+
+def measure(n: int, per_team: bool, seconds: float) -> dict:
+    robots = fleet_of(n)
+    names = [f"{t}/{i}" for t, i in robots]
+    layout = "a process a team" if per_team else "a process a robot"
+    log("scale", f"{n} robots, {layout}: starting")
+    fleet = Fleet(robots, per_team=per_team)
+    probe = None
+    try:
+        probe = Probe(fleet.endpoint, names)
+        probe.wait_ready(120.0)
+        procs = sorted(set(fleet.robots.values()), key=id)
+        stop = threading.Event()
+        load = threading.Thread(target=workload, args=(probe, names, stop), daemon=True)
+        load.start()
+        stop.wait(3.0)  # the first moves under way
+        loops0 = {name: dict(probe.tracks[name].state.get("loop") or {}) for name in names}
+        cpu0 = {p.proc.pid: cpu_s(p.proc.pid) for p in [*procs, fleet.field]}
+        t0 = time.monotonic()
+        floor = subprocess.run([sys.executable, "-c", _FLOOR, str(RATE_HZ), str(seconds)],
+                               capture_output=True, text=True, check=True)
+        window = time.monotonic() - t0
+        cpu1 = {p.proc.pid: cpu_s(p.proc.pid) for p in [*procs, fleet.field]}
+        fresh = time.monotonic()
+        for name in names:  # a state sent after the window closed
+            probe.fresh_state(name, fresh, 5.0)
+        loops1 = {name: dict(probe.tracks[name].state.get("loop") or {}) for name in names}
+        stop.set()
+        load.join(5.0)
+        died = [p.args for p in [*procs, fleet.field] if p.proc.poll() is not None]
+    finally:
+        if probe is not None:
+            probe.close()
+        fleet.close()
+    done, overrun, p99 = [], [], []
+    for name in names:
+        a, b = loops0[name], loops1[name]
+        scheduled = (b["ticks"] - b["early_ticks"]) - (a["ticks"] - a["early_ticks"])
+        done.append(scheduled / (RATE_HZ * window))
+        ticks = b["ticks"] - a["ticks"]
+        overrun.append((b["overruns"] - a["overruns"]) / max(1, ticks))
+        p99.append(b["lateness_p99"])
+    late = [float(x) for x in floor.stdout.split()]
+    period = 1.0 / RATE_HZ
+    robot_cpu = sum(cpu1[p.proc.pid] - cpu0[p.proc.pid] for p in procs) / window
+    return {
+        "robots": n, "layout": layout, "processes": len(procs), "window_s": window,
+        "robot_cores": robot_cpu, "field_cores": (cpu1[fleet.field.proc.pid] - cpu0[fleet.field.proc.pid]) / window,
+        "ticks_done_worst": min(done), "ticks_done_median": percentile(done, 50),
+        "overrun_median": percentile(overrun, 50), "overrun_worst": max(overrun),
+        "lateness_p99_median_s": percentile(p99, 50),
+        "floor_late_fraction": sum(x > period for x in late) / max(1, len(late)),
+        "floor_p99_s": percentile(late, 99), "died": died,
+    }
+
+
+def print_table(rows: Sequence[dict], out=sys.stdout) -> None:
+    print(f"{'robots':>6}  {'layout':<18} {'procs':>5}  {'robot cores':>11}  {'field cores':>11}  "
+          f"{'ticks done worst/median':>23}  {'overruns median/worst':>21}  {'late p99 median':>15}  "
+          f"{'floor late>1T / p99':>19}", file=out)
+    for r in rows:
+        print(f"{r['robots']:>6}  {r['layout']:<18} {r['processes']:>5}  {r['robot_cores']:>11.2f}  "
+              f"{r['field_cores']:>11.2f}  {100 * r['ticks_done_worst']:>10.0f} % / {100 * r['ticks_done_median']:>4.0f} %  "
+              f"{100 * r['overrun_median']:>8.1f} % / {100 * r['overrun_worst']:>5.1f} %  "
+              f"{1000 * r['lateness_p99_median_s']:>12.2f} ms  "
+              f"{100 * r['floor_late_fraction']:>6.2f} % / {1000 * r['floor_p99_s']:.2f} ms", file=out)
+        if r["died"]:
+            print(f"        died: {r['died']}", file=out)
+    by = {(r["robots"], r["layout"]): r for r in rows}
+    for n in sorted({r["robots"] for r in rows}):
+        a, b = by.get((n, "a process a robot")), by.get((n, "a process a team"))
+        if a and b:
+            print(f"{n} robots: a process a team uses {b['robot_cores'] / a['robot_cores']:.2f}x the robot CPU "
+                  f"of a process a robot", file=out)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--robots", default="6,12", help="fleet sizes, comma-separated (default 6,12)")
+    p.add_argument("--seconds", type=float, default=20.0, help="measured window per run (default 20)")
+    p.add_argument("--json", metavar="FILE", help="also write the figures here")
+    args = p.parse_args(argv)
+    rows = []
+    for n in (int(x) for x in args.robots.split(",")):
+        for per_team in (False, True):
+            rows.append(measure(n, per_team, args.seconds))
+            print_table(rows[-1:], out=sys.stderr)
+    print_table(rows)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
