@@ -638,18 +638,24 @@ def test_push_drag_block_and_clear_act_on_the_simulated_robot(page, watch):
     watch.wait(lambda: watch.at_rest_at(ROBOT, -1.0, 0.0) and watch.states[ROBOT]["arrived"], what="blue/0 at (-1, 0)")
 
     # A push to the robot's left moves it sideways, which its wheels cannot do themselves.
+    # A slow page can show an answer after the effect is over (the robot closes a push): every truth and
+    # state since the press counts.
     x0, y0, _ = watch.truth[ROBOT]["pose"]
+    t0 = time.monotonic()
     before = press(page, "push 0.5 N·s")
     wait_answer(page, "blue/0 disturbance push(", after=before)
-    watch.wait(lambda: watch.truth[ROBOT]["pose"][1] - y0 > 0.003, what="blue/0 pushed to its left (+y)")
+    watch.wait(lambda: any(m["pose"][1] - y0 > 0.003 for m in watch.truth_since(ROBOT, t0)),
+               what="blue/0 pushed to its left (+y)")
 
     # The cable pulls towards −x, straight behind the robot: its wheels push forwards to hold the pose.
     def forward_torque() -> float:
         return sum(watch.states[ROBOT]["torque"])
+    since = len(watch.state_log)
     before = press(page, "cable drag 1.5 N, 5 s")
     wait_answer(page, "blue/0 disturbance drag(", after=before)
     radius = 0.025  # the shipped robot's wheel radius: 1.5 N of drag takes about 0.0375 N·m in all
-    watch.wait(lambda: forward_torque() > 0.6 * 1.5 * radius, what="blue/0 holding against the cable")
+    watch.wait(lambda: any(sum(m["torque"]) > 0.6 * 1.5 * radius for m in watch.state_log[since:]
+                           if f"{m['team']}/{m['id']}" == ROBOT), what="blue/0 holding against the cable")
     before = press(page, "clear disturbances")
     wait_answer(page, "blue/0 disturbance clear() sent to the field", after=before)
     watch.wait(lambda: abs(forward_torque()) < 0.2 * 1.5 * radius, timeout=20.0,
