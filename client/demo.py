@@ -1,7 +1,7 @@
 """``racbot demo``: a simulated field, its robots and the viewer, all on this machine.
 
-Starts ``racbot field``, one ``racbot robot`` a team (all its robots in one
-process) and ``racbot view``
+Starts ``racbot field``, ``racbot robot`` processes of up to three robots
+of a team each (one loop and one session for them) and ``racbot view``
 as child processes on 127.0.0.1, waits until each says it is ready, prints
 the viewer's URL (it opens nothing) and runs until Ctrl-C or SIGTERM, which
 end every process it started.  A child that dies ends the demo with its
@@ -21,6 +21,9 @@ from racbot.client.viewer.options import DEFAULT_PORT, claim_port, port_number
 from racbot.wire.net import DEFAULT_ENDPOINT
 
 _READY_TIMEOUT_S = 30.0
+# Robots a process: three cost 0.85x the CPU of three processes and keep their ticks; six in one
+# process fall behind on a saturated 2-core machine (BENCHMARKS.md, bench/bench_scale.py).
+_ROBOTS_PER_PROCESS = 3
 
 
 class _Child:
@@ -93,11 +96,13 @@ def main(args: argparse.Namespace) -> int:
         if not _ready(field, stop, ended):
             return 0 if stop.is_set() else _failed(children)
         teams = {team: [rid for t, rid in robots if t == team] for team, _ in robots}
-        for team, ids in teams.items():  # one process a team runs all its robots on one loop
-            spec = ",".join(map(str, ids))
-            children.append(_Child(f"robots {team}/{spec}", ["robot", "--team", team, "--id", spec,
-                                                              "--connect", args.endpoint, *net],
-                                   f"robot {team}/{ids[0]}: ", ended))
+        for team, ids in teams.items():  # up to _ROBOTS_PER_PROCESS of a team share a process and its loop
+            for i in range(0, len(ids), _ROBOTS_PER_PROCESS):
+                chunk = ids[i:i + _ROBOTS_PER_PROCESS]
+                spec = ",".join(map(str, chunk))
+                children.append(_Child(f"robots {team}/{spec}", ["robot", "--team", team, "--id", spec,
+                                                                  "--connect", args.endpoint, *net],
+                                       f"robot {team}/{chunk[0]}: ", ended))
         port = [] if args.port is None else ["--port", str(args.port)]
         children.append(_Child("viewer", ["view", "--host", args.host, *port, "--connect", args.endpoint, *net],
                                "viewer: ", ended))
