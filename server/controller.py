@@ -574,8 +574,13 @@ class Controller:
                 and self._lagging(now_s, mode, pose, ref):
             self._replans += 1
             if mode is _POSITION:
-                self.planner.replan(now_s, pose, v_meas, w_meas)
-                self.limiter.reset(v_meas, w_meas)
+                # From the measured speeds, but within the limits: a robot spun or shoved past them is
+                # braked back to them at once, not planned along its excess (the output keeps the limits).
+                v_cap, w_cap = self.limiter.v_limit, self.limiter.w_limit
+                v0 = v_cap if v_meas > v_cap else (-v_cap if v_meas < -v_cap else v_meas)
+                w0 = w_cap if w_meas > w_cap else (-w_cap if w_meas < -w_cap else w_meas)
+                self.planner.replan(now_s, pose, v0, w0)
+                self.limiter.reset(v0, w0)
                 self._path_end_s = None
                 self.terminal.reset()
             else:

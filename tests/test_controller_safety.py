@@ -238,6 +238,21 @@ def test_a_replan_brakes_the_robots_motion_then_plans_the_same_target_from_there
     assert not p.replan(2.0, Pose(0.0, 0.0, 0.0))  # only a running set_position is re-planned
 
 
+def test_a_replan_of_a_spun_robot_keeps_w_max_on_the_output():
+    # Spun by an outside force to three times w_max while it drives a setPosition, the robot falls behind its
+    # path and is planned again from the estimate: the new reference starts at the limits, not at the spin, so
+    # the output keeps w_max (before: the reference carried the measured 14.8 rad/s and the output followed it,
+    # braking it only at alpha_max).
+    w_max = LIM.w_max_radps
+    rig = Rig(Pose(0.0, 0.0, 0.0)).at(0.1, SetPosition(1.5, 0.0, 0.0, seq=1))
+    rig.call(0.6, lambda r, t: setattr(r.body.state, "w", 3 * w_max))
+    rig.run(2.0)
+    after = [s for s in rig.ticks if s.t_s > 0.6]
+    assert after[-1].replans >= 1 or any(s.replans for s in after)  # it was planned again
+    assert max(abs(s.w_desired_radps) for s in after) <= w_max + 1e-9
+    assert max(abs(s.v_desired_mps) for s in after) <= LIM.v_max_mps + 1e-9
+
+
 # --- 2. limits on the output, whatever the reference does -----------------------------------
 
 # The velocity loop's own transient sets the tolerances.  From rest, a plain setPosition
