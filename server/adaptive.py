@@ -6,17 +6,34 @@ rate ω in rad/s) of the plant ``J ṡ = u − c s + d`` with unknown inertia ``
 ``d`` (the cable drag).  Inputs each tick: the measured ``s``, the desired
 ``s_d`` and its rate ``ṡ_d``.  Output: the generalised force ``u`` (N or N·m).
 
-Control and adaptation, with ``e = s − s_d``::
+Control and adaptation, with ``e = s − s_d`` and ``J₀`` the nominal inertia::
 
-    u   = θ₁ (ṡ_d − λ e) + θ₂ s_d + θ₃ + u_c sgn(s_d)
-    θ₁' = −ε₁ e (ṡ_d − λ e)      (inertia)
+    u   = θ₁ ṡ_d − J₀ λ e + θ₂ s_d + θ₃ + u_c sgn(s_d)
+    θ₁' = −ε₁ e ṡ_d              (inertia)
     θ₂' = −ε₂ e s_d              (friction)
     θ₃' = −ε₃ e                  (bias: constant disturbances)
 
-``V = ½ J e² + Σ θ̃ᵢ²/(2εᵢ)`` gives ``V̇ = −(J λ + c) e² ≤ 0``.  The
-parameters are projected onto known bounds (a fraction to a multiple of the
-nominal inertia and friction; the bias to a fraction of the force limit), and
-adaptation is frozen while the wheel torques saturate (no wind-up).
+``V = ½ J e² + Σ θ̃ᵢ²/(2εᵢ)`` gives ``V̇ = −(J₀ λ + c) e² ≤ 0``.
+
+This departs from the errata's eq. 12, ``u = θ₁ (ṡ_d − λ e) + ...``, in one
+place: the feedback gain is the nominal model's, ``J₀ λ``, not the learned
+``θ₁ λ``; the inertia is learned on the feed-forward alone.  Both laws have
+the same Lyapunov proof, but only on a plant without delay.  With a loop
+delay (torques that reach the motors 10-20 ms late, as on a loaded machine
+or a networked drive) the paper's law is the textbook failure of
+model-reference adaptation against unmodelled dynamics (Rohrs et al.,
+1985): the error correlates with ``−λ e`` itself, ``θ₁`` climbs to its upper
+bound and takes the loop gain with it, and the channel breaks into a
+saturated oscillation.  Measured in lockstep against a plant whose torques
+arrive late (``tests/test_adaptive.py``, ``bench/bench_delay.py``): the
+paper's law held a robot still at its goal up to about 14 ms of delay, this
+one up to about 20 ms.  ``learned_feedback`` (config
+``adaptive.learned_feedback_gain``) restores the paper's law.
+
+The parameters are projected onto known bounds (a fraction to a multiple of
+the nominal inertia and friction; the bias to a fraction of the force
+limit), and adaptation is frozen while the wheel torques saturate (no
+wind-up).
 ``u_c`` is the nominal Coulomb friction, a fixed feed-forward.
 """
 
@@ -40,6 +57,7 @@ class ChannelParams:
     bound_high: float
     bias_max: float
     friction_floor: float
+    learned_feedback: bool = False  # True: the errata's eq. 12 exactly, the feedback gain θ₁ λ
 
 
 class AdaptiveChannel:
@@ -66,10 +84,14 @@ class AdaptiveChannel:
         """The force for this tick (call :meth:`adapt_step` after allocation)."""
         p = self.params
         e = measured - desired
-        regressor = desired_rate - p.lam_ps * e
-        self._regressor, self._error, self._desired = regressor, e, desired
         coulomb = p.coulomb if desired > 1e-6 else (-p.coulomb if desired < -1e-6 else 0.0)
-        return self.inertia * regressor + self.friction * desired + self.bias + coulomb
+        if p.learned_feedback:  # the paper's law: θ₁ (ṡ_d − λ e)
+            regressor = desired_rate - p.lam_ps * e
+            self._regressor, self._error, self._desired = regressor, e, desired
+            return self.inertia * regressor + self.friction * desired + self.bias + coulomb
+        self._regressor, self._error, self._desired = desired_rate, e, desired
+        feedback = p.inertia * p.lam_ps  # J₀ λ: the loop gain is never learned
+        return self.inertia * desired_rate - feedback * e + self.friction * desired + self.bias + coulomb
 
     def adapt_step(self, dt_s: float, saturated: bool) -> None:
         """Integrate the adaptation laws over ``dt_s`` unless frozen."""

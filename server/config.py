@@ -164,6 +164,9 @@ class AdaptiveGains:
     bound_high: float = 3.0
     bias_max_fraction: float = 0.6
     enabled: bool = True
+    # True: the errata's eq. 12 exactly, the learned inertia scales the feedback gain too
+    # (it climbs under loop delay and takes the loop with it: see server/adaptive.py).
+    learned_feedback_gain: bool = False
 
     def __post_init__(self) -> None:
         _check(self, positive=("lambda_v_ps", "lambda_w_ps", "bound_low", "bound_high", "bias_max_fraction"),

@@ -183,10 +183,12 @@ def _channel_params(cfg: ControllerConfig, angular: bool) -> ChannelParams:
         moment_max = r.force_max_n * r.half_base_m
         return ChannelParams(r.inertia_kgm2, r.viscous_angular_nmsprad, r.coulomb_moment_nm, a.lambda_w_ps,
                              a.eps_inertia_w, a.eps_friction_w, a.eps_bias_w, a.bound_low, a.bound_high,
-                             a.bias_max_fraction * moment_max, friction_floor=0.01 * r.inertia_kgm2)
+                             a.bias_max_fraction * moment_max, friction_floor=0.01 * r.inertia_kgm2,
+                             learned_feedback=a.learned_feedback_gain)
     return ChannelParams(r.mass_kg, r.viscous_linear_nspm, r.coulomb_force_n, a.lambda_v_ps,
                          a.eps_inertia_v, a.eps_friction_v, a.eps_bias_v, a.bound_low, a.bound_high,
-                         a.bias_max_fraction * r.force_max_n, friction_floor=0.01 * r.mass_kg)
+                         a.bias_max_fraction * r.force_max_n, friction_floor=0.01 * r.mass_kg,
+                         learned_feedback=a.learned_feedback_gain)
 
 
 class Controller:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from array import array
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -79,11 +80,16 @@ class Lockstep:
     known_start: bool = False
     physics: str = "ideal"  # or "mujoco": the FieldSim's physics (sim.contact)
     ball: BallParams | None = None  # a ball on the centre spot (MuJoCo physics only)
+    # Torques (and brakes) reach the motors this long after the tick that computed them, as
+    # over a loaded machine's network or a motor board's serial link (0: at once).
+    torque_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         ratio = self.physics_rate_hz / self.config.control_rate_hz
         if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
             raise ValueError("physics_rate_hz must be a whole multiple of the control rate")
+        if not (math.isfinite(self.torque_delay_s) and self.torque_delay_s >= 0):
+            raise ValueError(f"torque_delay_s must be finite and >= 0, got {self.torque_delay_s!r}")
         self._steps_per_tick = int(round(ratio))
         self.field = FieldSim([ROBOT_KEY], {ROBOT_KEY: self.initial_pose},
                               robot_params=self.true_robot or self.config.robot, camera_params=self.camera_params,
@@ -123,10 +129,19 @@ class Lockstep:
         truth = BodyState()  # a MuJoCo world's robot, copied out each tick
         next_progress = 0.0
         kicker_on = False  # the kicker was armed or the dribbler on last tick
+        delay = self.torque_delay_s
+        in_flight: deque[tuple[float, float, float] | tuple[float, None, None]] = deque()  # (due, left, right)
         start = round(sim.now_s / dt)
         end = start + int(round(duration_s * self.physics_rate_hz))
         for step in range(-(-start // spt) * spt, end, spt):  # every tick in [start, end)
             t = step * dt
+            while in_flight and in_flight[0][0] <= t + 1e-12:  # delayed torques land on their own step
+                due_s, left, right = in_flight.popleft()
+                sim.advance(due_s)
+                if left is None:
+                    sim.brake(ROBOT_KEY)
+                else:
+                    sim.set_torque(ROBOT_KEY, left, right)
             sim.advance(t)
             vision = []
             for frame in sim.arrived_frames(t):
@@ -142,7 +157,10 @@ class Lockstep:
                 sim.set_kicker(ROBOT_KEY, result.kick, result.dribble)
                 kicker_on = result.kick is not None or result.dribble
             # A fault asks the motor drivers to hold the wheels (TickResult.brake).
-            if result.brake:
+            if delay > 0.0:
+                in_flight.append((t + delay, None, None) if result.brake
+                                 else (t + delay, result.torque_left_nm, result.torque_right_nm))
+            elif result.brake:
                 sim.brake(ROBOT_KEY)
             else:
                 sim.set_torque(ROBOT_KEY, result.torque_left_nm, result.torque_right_nm)

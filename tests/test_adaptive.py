@@ -66,3 +66,32 @@ def test_adaptation_freezes_while_saturated():
     assert ch.theta == before
     ch.adapt_step(0.002, saturated=False)
     assert ch.theta != before
+
+
+def _steps_through_delay(channel: AdaptiveChannel, delay_s: float, seconds: float = 20.0) -> float:
+    """Track ±0.5 speed steps (1.5 s period) on the nominal plant whose force lands ``delay_s`` late;
+    return the worst error over the last quarter second of each half period in the final 3 s."""
+    dt, s, J, c = 0.002, 0.0, 2.5, 0.6
+    in_flight = [0.0] * round(delay_s / dt)
+    worst = 0.0
+    for k in range(int(seconds / dt)):
+        t = k * dt
+        s_d = 0.5 if (t % 1.5) < 0.75 else -0.5
+        u = channel.output(s, s_d, 0.0)
+        saturated = abs(u) > 20.0
+        channel.adapt_step(dt, saturated)
+        in_flight.append(max(-20.0, min(20.0, u)))
+        s += (in_flight.pop(0) - c * s) / J * dt
+        if t > seconds - 3.0 and (t % 0.75) > 0.5:
+            worst = max(worst, abs(s - s_d))
+    return worst
+
+
+def test_a_late_loop_settles_because_the_feedback_gain_is_not_learned():
+    # 40 ms between measuring and acting: with the nominal gain (λ τ = 1) the loop settles.  The
+    # paper's law grows θ₁ on every step (θ₁' = ε λ e² when ṡ_d = 0) and takes the gain with it.
+    nominal = AdaptiveChannel(NOMINAL)
+    assert _steps_through_delay(nominal, 0.04) < 0.05
+    learned = AdaptiveChannel(dataclasses.replace(NOMINAL, learned_feedback=True))
+    assert _steps_through_delay(learned, 0.04) > 0.1
+    assert learned.inertia > 1.3 * NOMINAL.inertia

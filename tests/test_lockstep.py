@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from racbot.wire.commands import SetPosition, SetVelocity
 from racbot.server.config import default_config
@@ -45,3 +46,29 @@ def test_a_setposition_arrives_and_reports_it():
     assert [e.kind for e in tr.events] == ["accepted", "arrived"]
     assert math.hypot(tr["x"][-1] + 0.2, tr["y"][-1] - 0.1) < 0.005
     assert tr.modes[-1] == "position"
+
+
+def test_torques_that_land_late_still_bring_the_robot_to_rest_at_its_goal():
+    # A loaded machine delays every torque by 10-20 ms (measured beside two busy processes:
+    # torque transit p99 9.6 ms, encoder transit p99 10.7 ms).  With the paper's learned feedback
+    # gain (adaptive.learned_feedback_gain) this robot never arrives at 16 ms: its yaw loop breaks
+    # into a saturated 8 Hz oscillation, ±3 rad/s at the goal.
+    for physics in ("ideal", "mujoco"):
+        sim = Lockstep(CFG, Pose(-1.5, 0.0, 0.0), seed=2, physics=physics, torque_delay_s=0.016)
+        sim.schedule(0.5, SetPosition(-0.5, 0.0, 0.0, seq=1))
+        tr = sim.run(8.0)
+        assert [e.kind for e in tr.events] == ["accepted", "arrived"], (physics, tr.events)
+        rest = tr["t"] > 5.0
+        assert np.abs(tr["w"][rest]).max() < 0.1, physics
+        assert np.hypot(tr["x"][rest] + 0.5, tr["y"][rest]).max() < 0.005, physics
+
+
+def test_a_torque_delay_holds_each_torque_back_by_exactly_that_long():
+    sim = Lockstep(CFG, Pose(0.0, 0.0, 0.0), known_start=True, torque_delay_s=0.01)
+    sim.schedule(0.1, SetVelocity(1.0, 0.0))
+    tr = sim.run(0.3)
+    first_torque = tr["t"][np.argmax(tr["tau_l"] != 0)]
+    first_motion = tr["t"][np.argmax(np.abs(tr["v"]) > 1e-9)]
+    assert 0.0095 < first_motion - first_torque < 0.0125  # 10 ms, then the next tick sees the motion
+    with pytest.raises(ValueError, match="torque_delay_s"):
+        Lockstep(CFG, Pose(0.0, 0.0, 0.0), torque_delay_s=-0.001)
