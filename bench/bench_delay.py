@@ -1,19 +1,28 @@
 """Loop delay: how late may torques land before a robot can no longer come to rest at its goal?
 
-    .venv/bin/python bench/bench_delay.py [--delays 0,8,12,16,20,24,30] [--live 3]
+    .venv/bin/python bench/bench_delay.py [--delays 0,10,16,20,30,40,60] [--live 3]
 
-Lockstep (deterministic, simulated time): a robot at (-1.5, 0) is sent to
-(-0.5, 0, h=0) and watched for 8 s while every torque reaches the motors
-``delay`` ms after the tick that computed it, once with this checkout's
-adaptive law (the nominal feedback gain) and once with the paper's
-(``adaptive.learned_feedback_gain``), on the ideal plant and on MuJoCo
-contact physics (wheels that slip, finite grip).  Each row: whether and
-when it arrived, its largest yaw rate after t = 5 s (at rest: ~0), and the
-learned yaw inertia θ_w1 over the nominal one at the end.
+Lockstep (deterministic, simulated time): a robot at (-1.5, -0.5, 0) is sent
+to (0.5, 0.3, h=1.57) (the README's move) and watched for 12 s while the
+loop is ``delay`` ms long, half each way: every encoder sample reaches the
+controller (stamped with its sample time) and every torque the motors that
+much late.  Three controllers, in the same run:
 
-``--live N``: N real runs of ``racbot field --physics mujoco`` with two robots
-beside two busy-loop processes (a loaded 2-core machine), blue/0 sent the
-same way (30 s timeout), with each law set through the config queryable.
+- ``paper``: the errata's eq. 12 (``adaptive.learned_feedback_gain``), the
+  configured gains always (``adaptive.delay_design_s = 0``);
+- ``nominal gain``: this checkout's adaptive law, the configured gains always;
+- ``scheduled``: this checkout's law with the gains slowed by the measured
+  delay past ``adaptive.delay_design_s`` = 20 ms (opt-in; the default is 0).
+
+On the ideal plant and on MuJoCo contact physics (wheels that slip, finite
+grip).  Each row: whether and when (after the command) it arrived, its
+largest yaw rate after t = 10 s (at rest: ~0), the gain scale at the end and
+the learned yaw inertia θ_w1 over the nominal one.
+
+``--live N``: N real runs a controller of ``racbot field --physics mujoco``
+with two robots beside two busy-loop processes (a loaded 2-core machine),
+blue/0 sent from (-1.5, 0) to (-0.5, 0, h=0) (30 s timeout), each
+controller set through the config queryable.
 """
 
 from __future__ import annotations
@@ -34,18 +43,22 @@ from racbot.server.geometry import Pose  # noqa: E402
 from racbot.sim.lockstep import Lockstep  # noqa: E402
 from racbot.wire.commands import SetPosition  # noqa: E402
 
-LAWS = {"nominal gain": False, "paper (learned)": True}
+DESIGN_S = 0.02  # adaptive.delay_design_s for the scheduled controller (the default is 0: off)
+LAWS = {"paper": {"learned_feedback_gain": True, "delay_design_s": 0.0},
+        "nominal gain": {"learned_feedback_gain": False, "delay_design_s": 0.0},
+        "scheduled": {"learned_feedback_gain": False, "delay_design_s": DESIGN_S}}
 
 
-def lockstep_row(delay_ms: float, physics: str, learned: bool) -> tuple[str, float, float]:
-    cfg = default_config().replace(adaptive={"learned_feedback_gain": learned})
-    sim = Lockstep(cfg, Pose(-1.5, 0.0, 0.0), seed=2, physics=physics, torque_delay_s=delay_ms / 1000)
-    sim.schedule(0.5, SetPosition(-0.5, 0.0, 0.0, seq=1))
-    tr = sim.run(8.0)
+def lockstep_row(delay_ms: float, physics: str, law: dict) -> tuple[str, float, float, float]:
+    cfg = default_config().replace(adaptive=law)
+    half = delay_ms / 2000
+    sim = Lockstep(cfg, Pose(-1.5, -0.5, 0.0), seed=2, physics=physics, torque_delay_s=half, encoder_delay_s=half)
+    sim.schedule(0.5, SetPosition(0.5, 0.3, 1.57, seq=1))
+    tr = sim.run(12.0)
     arrived = [e.t_s for e in tr.events_of("arrived")]
-    rest = tr["t"] > 5.0
+    rest = tr["t"] > 10.0
     return (f"{arrived[0] - 0.5:.2f} s" if arrived else "never", float(np.abs(tr["w"][rest]).max()),
-            float(tr["theta_w1"][-1] / cfg.robot.inertia_kgm2))
+            sim.controller.gain_scale, float(tr["theta_w1"][-1] / cfg.robot.inertia_kgm2))
 
 
 def live_runs(runs: int) -> None:
@@ -56,7 +69,7 @@ def live_runs(runs: int) -> None:
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
     rows = []
     try:
-        for name, learned in LAWS.items():
+        for name, law in LAWS.items():
             for k in range(runs):
                 net = Network([("blue", 0), ("yellow", 0)], extra_field_args=["--physics", "mujoco"])
                 try:
@@ -66,14 +79,16 @@ def live_runs(runs: int) -> None:
                                                for n in ("blue/0", "yellow/0")), what="both robots localized")
                         with Field(connect=net.endpoint) as field:
                             blue = field.robot("blue", 0)
-                            assert blue.set_config({"adaptive.learned_feedback_gain": learned}).accepted
+                            changes = {f"adaptive.{key}": value for key, value in law.items()}
+                            assert blue.set_config(changes).accepted
                             start = time.monotonic()
                             out = blue.set_position(-0.5, 0.0, h=0.0, wait=True, timeout=30.0)
                             took = time.monotonic() - start
                         x, y, h = watch.truth["blue/0"]["pose"]
                         loop = watch.states["blue/0"]["loop"]
                         rows.append((name, k, f"{took:.1f} s" if out.arrived else "never (30 s)",
-                                     math.hypot(x + 0.5, y) * 1000, abs(h), loop["lateness_p99"] * 1000))
+                                     math.hypot(x + 0.5, y) * 1000, abs(h), loop["lateness_p99"] * 1000,
+                                     loop["loop_delay"] * 1000, loop["gain_scale"]))
                         print(f"  live {name} run {k + 1}/{runs}: {rows[-1][2]}", file=sys.stderr, flush=True)
                     finally:
                         watch.close()
@@ -84,15 +99,16 @@ def live_runs(runs: int) -> None:
             hog.kill()
             hog.wait()
     print("\nlive: racbot field --physics mujoco, two robots, beside two busy-loop processes")
-    print("| law | run | arrived after | final position error mm | final heading error rad | loop lateness p99 ms |")
-    print("|---|---|---|---|---|---|")
-    for name, k, arrived, pos, head, late in rows:
-        print(f"| {name} | {k + 1} | {arrived} | {pos:.1f} | {head:.2f} | {late:.1f} |")
+    print("| controller | run | arrived after | final position error mm | final heading error rad "
+          "| loop lateness p99 ms | loop_delay ms | gain_scale |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, k, arrived, pos, head, late, delay, scale in rows:
+        print(f"| {name} | {k + 1} | {arrived} | {pos:.1f} | {head:.2f} | {late:.1f} | {delay:.0f} | {scale:.2f} |")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--delays", default="0,8,12,16,20,24,30", help="torque delays to try, ms ('': none)")
+    ap.add_argument("--delays", default="0,10,16,20,30,40,60", help="loop delays to try, ms ('': none)")
     ap.add_argument("--live", type=int, default=0, metavar="N", help="also N live runs a law under load")
     args = ap.parse_args()
     delays = [float(d) for d in args.delays.split(",") if d.strip()]
@@ -103,14 +119,16 @@ def main() -> None:
 
 
 def lockstep_table(delays: list[float]) -> None:
-    print("lockstep: (-1.5, 0) to (-0.5, 0, h=0), 8 s, torques landing late")
-    print("| plant | delay ms | law | arrived after | max |ω| after 5 s, rad/s | θ_w1 / nominal at the end |")
-    print("|---|---|---|---|---|---|")
+    print("lockstep: (-1.5, -0.5, 0) to (0.5, 0.3, h=1.57), 12 s, the loop delayed half each way")
+    print("| plant | loop delay ms | controller | arrived after | max |ω| after 10 s, rad/s | gain_scale "
+          "| θ_w1 / nominal |")
+    print("|---|---|---|---|---|---|---|")
     for physics in ("ideal", "mujoco"):
         for delay in delays:
-            for name, learned in LAWS.items():
-                arrived, w, theta = lockstep_row(delay, physics, learned)
-                print(f"| {physics} | {delay:g} | {name} | {arrived} | {w:.2f} | {theta:.2f} |", flush=True)
+            for name, law in LAWS.items():
+                arrived, w, scale, theta = lockstep_row(delay, physics, law)
+                print(f"| {physics} | {delay:g} | {name} | {arrived} | {w:.2f} | {scale:.2f} | {theta:.2f} |",
+                      flush=True)
 
 
 if __name__ == "__main__":

@@ -26,8 +26,8 @@ model-reference adaptation against unmodelled dynamics (Rohrs et al.,
 bound and takes the loop gain with it, and the channel breaks into a
 saturated oscillation.  Measured in lockstep against a plant whose torques
 arrive late (``tests/test_adaptive.py``, ``bench/bench_delay.py``): the
-paper's law held a robot still at its goal up to about 14 ms of delay, this
-one up to about 20 ms.  ``learned_feedback`` (config
+paper's law brought a robot to rest at its goal up to 10-12 ms of delay,
+this one up to 20 ms.  ``learned_feedback`` (config
 ``adaptive.learned_feedback_gain``) restores the paper's law.
 
 The parameters are projected onto known bounds (a fraction to a multiple of

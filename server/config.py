@@ -167,11 +167,17 @@ class AdaptiveGains:
     # True: the errata's eq. 12 exactly, the learned inertia scales the feedback gain too
     # (it climbs under loop delay and takes the loop with it: see server/adaptive.py).
     learned_feedback_gain: bool = False
+    # The loop delay the gains are designed for (s): measured beyond it (a loaded machine, a slow
+    # link to the motors), every feedback gain, kinematic and adaptive, is slowed by
+    # delay_design_s / delay (see server/controller.py); 0 (the default, until the delay is
+    # measured directly rather than as twice the encoder's age) keeps the configured gains always.
+    # 0.02 is the value the lockstep figures in BENCHMARKS.md were measured with.
+    delay_design_s: float = 0.0
 
     def __post_init__(self) -> None:
         _check(self, positive=("lambda_v_ps", "lambda_w_ps", "bound_low", "bound_high", "bias_max_fraction"),
                non_negative=("eps_inertia_v", "eps_friction_v", "eps_bias_v",
-                             "eps_inertia_w", "eps_friction_w", "eps_bias_w"))
+                             "eps_inertia_w", "eps_friction_w", "eps_bias_w", "delay_design_s"))
         if not self.bound_low < 1.0 < self.bound_high:
             raise ConfigError("AdaptiveGains: need bound_low < 1 < bound_high")
 

@@ -14,6 +14,14 @@ The command modes are a table, ``TRANSITIONS[(mode, command)] -> mode``; a
 command with no entry leaves the mode unchanged and is rejected with the
 reason in ``REFUSALS``.  Nothing here reads a clock or does I/O.
 
+The feedback can follow the loop delay: twice the age of each encoder
+sample (the drive stamps it; the torque's way back is taken as long),
+filtered, past ``adaptive.delay_design_s`` (0, the default: never) slows
+every feedback loop together, its rates and gains by ``design / delay``
+and its integral actions by the square (``_schedule``;
+``Snapshot.loop_delay_s``, ``Snapshot.gain_scale``).  A loop running late
+otherwise breaks into a saturated yaw oscillation at the goal.
+
 Safety, whatever the reference, the estimate or the clock do
 (``config.SafetyParams``):
 
@@ -40,6 +48,7 @@ Safety, whatever the reference, the estimate or the clock do
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -122,6 +131,19 @@ _ARRIVAL_DWELL_S = 0.1
 # with this time constant once the ticks come on time again (s).
 _LAG_PER_GAP = 2.0
 _GAP_PEAK_DECAY_S = 2.0
+# The loop delay (how late a torque reaches the motors after the wheel-speed sample it answers,
+# beyond the loop's own sampling: the encoder sample's age at the tick, twice, for the torque's
+# way back is taken as long as the sample's way here) is followed by a filter that rises with
+# the first time constant and falls with the second (s): a delay that lasts slows the loop
+# within a fraction of a second, a lone late sample (a stall, handled as one) hardly does.  The
+# gain schedule moves in steps of _GAIN_SCALE_STEP (a rebuild of the gains each).
+_DELAY_RISE_S = 0.25
+_DELAY_FALL_S = 2.0
+# The gains are never slowed below this fraction: slower, a robot holding a few centimetres from
+# its goal no longer overcomes its own friction (measured beside two busy processes, where the
+# delay filter read 0.1-0.2 s).  Past delay_design_s / _GAIN_SCALE_MIN the loop is unprotected.
+_GAIN_SCALE_MIN = 0.3
+_GAIN_SCALE_STEP = 0.05
 # Reported before the first vision frame (``Snapshot.localized`` is False).
 _UNKNOWN_POSE = Pose(0.0, 0.0, 0.0)
 _HALTED_REASON = "robot stopped and holds its pose"
@@ -165,6 +187,8 @@ class Snapshot(NamedTuple):
     estimator: EstimatorStats
     fault_reason: str | None = None  # why the mode is fault; None in every other mode
     replans: int = 0                 # references re-planned from the estimate since start
+    loop_delay_s: float = 0.0        # the loop delay, filtered (s): a torque after the sample it answers
+    gain_scale: float = 1.0          # the feedback gains' schedule (1: as configured; less: slowed for the delay)
 
 
 class TickResult(NamedTuple):
@@ -227,6 +251,9 @@ class Controller:
         self._fault_reason: str | None = None
         self._replans = 0
         self.kicker = Kicker()
+        self.loop_delay_s = 0.0  # the loop delay, filtered (see _DELAY_RISE_S)
+        self.gain_scale = 1.0    # the feedback gains' schedule: 1 within the design delay
+        self._kinematic = config.kinematic
         self._derive()
         if initial_pose is not None:
             self.planner.hold(now_s, initial_pose)
@@ -242,14 +269,41 @@ class Controller:
             raise ValueError("robot and estimator parameters cannot change while running")
         self.config = config
         self.planner.limits = config.limits
-        self.terminal.gains = config.kinematic
         self.limiter.configure(config.limits, config.field, config.safety)
         target = self._target
         self.limiter.target(*((target.x, target.y) if target is not None else (None, None)))
-        for channel, angular in ((self.channel_v, False), (self.channel_w, True)):
-            channel.params = _channel_params(config, angular)
+        for channel in (self.channel_v, self.channel_w):
             channel.adapt = config.adaptive.enabled
         self._derive()
+        self._schedule(self.gain_scale, force=True)
+
+    def _schedule(self, scale: float, force: bool = False) -> None:
+        """Slow every feedback loop by ``scale`` (1: the configured gains).
+
+        A loop delayed past its design is slowed as a whole, so each loop keeps its place
+        in the cascade: the rates and the polar regulator's gains times ``scale``, the
+        lateral stiffness ``k_y`` and the adaptation rates (integral actions) times its
+        square.  The reference's own feed-forward is untouched.
+        """
+        if scale == self.gain_scale and not force:
+            return
+        self.gain_scale = scale
+        cfg = self.config
+        k, a, sq = cfg.kinematic, cfg.adaptive, scale * scale
+        if scale != 1.0:
+            k = dataclasses.replace(
+                k, k_x_ps=k.k_x_ps * scale, k_y_pm2=k.k_y_pm2 * sq, k_h_pm=k.k_h_pm * scale,
+                k_h0_radps=k.k_h0_radps * scale, lateral_bandwidth_max_radps=k.lateral_bandwidth_max_radps * scale,
+                k_rho_ps=k.k_rho_ps * scale, k_alpha_ps=k.k_alpha_ps * scale, k_hold_h_radps=k.k_hold_h_radps * scale)
+            a = dataclasses.replace(
+                a, lambda_v_ps=a.lambda_v_ps * scale, lambda_w_ps=a.lambda_w_ps * scale,
+                eps_inertia_v=a.eps_inertia_v * sq, eps_friction_v=a.eps_friction_v * sq, eps_bias_v=a.eps_bias_v * sq,
+                eps_inertia_w=a.eps_inertia_w * sq, eps_friction_w=a.eps_friction_w * sq, eps_bias_w=a.eps_bias_w * sq)
+        self._kinematic = k
+        self.terminal.gains = k
+        scheduled = cfg if scale == 1.0 else dataclasses.replace(cfg, kinematic=k, adaptive=a)
+        for channel, angular in ((self.channel_v, False), (self.channel_w, True)):
+            channel.params = _channel_params(scheduled, angular)
 
     def _derive(self) -> None:
         """Per-tick constants of the current config, computed once."""
@@ -261,6 +315,7 @@ class Controller:
         self._dt_min, self._dt_max = safety.dt_min_s, safety.dt_max_periods * self._period_s
         self._stall_s = safety.stall_s
         self._gap_peak = 0.0
+        self._delay_design_s = cfg.adaptive.delay_design_s
         self._lag2_m2, self._lag_rad = safety.replan_lag_m ** 2, safety.replan_lag_rad
         self.limiter.v_limit = lim.v_max_mps if self._cmd_v_max is None else min(lim.v_max_mps, self._cmd_v_max)
         self._a_max, self._d_max, self._alpha_max = lim.a_max_mps2, lim.d_max_mps2, lim.alpha_max_radps2
@@ -511,6 +566,18 @@ class Controller:
                     events.append(ControllerEvent(now_s, "fault", None, self._fault_reason or ""))
         if not counts or sample_dt > 0.0:  # a repeated sample adds nothing to the window
             counts.append((t_enc, left, right))
+        # The loop delay, and the feedback slowed beyond the design (1 inside it).
+        delay = 2.0 * (now_s - t_enc)
+        span = gap if 0.0 < gap < self._stall_s else 0.0
+        tau = _DELAY_RISE_S if delay > self.loop_delay_s else _DELAY_FALL_S
+        self.loop_delay_s += (delay - self.loop_delay_s) * (1.0 - math.exp(-span / tau))
+        design = self._delay_design_s
+        scale = 1.0
+        if design > 0.0 and self.loop_delay_s > design:  # (design 0: the configured gains always)
+            scale = design / self.loop_delay_s
+            scale = max(_GAIN_SCALE_MIN, math.floor(scale / _GAIN_SCALE_STEP) * _GAIN_SCALE_STEP)
+        if scale != self.gain_scale:
+            self._schedule(scale)
         self.estimator.predict(now_s, d_left, d_right)
         v_meas, w_meas = self._wheel_speeds()
         if stalled and self.estimator.initialized:
@@ -599,7 +666,7 @@ class Controller:
             return self._idle_result(now_s, pose, ref, v_meas, w_meas, events)
 
         error = pose_error(pose, ref.pose())
-        v_d, w_d = kanayama(error, ref.v, ref.w, cfg.kinematic, self._alpha_max)
+        v_d, w_d = kanayama(error, ref.v, ref.w, self._kinematic, self._alpha_max)
         terminal = False
         if self.mode is _POSITION and self._target is not None and self.planner.finished(now_s):
             if self._path_end_s is None:
@@ -713,4 +780,5 @@ class Controller:
         # Positional, in field order: a NamedTuple built from keywords costs twice as much.
         return Snapshot(now_s, mode, localized, pose, cov, ref, error, v, w, v_d, w_d, tau_l, tau_r, scale,
                         self.channel_v.theta, self.channel_w.theta, self._target, self._arrived, terminal,
-                        age, stats, self._fault_reason if mode is _FAULT else None, self._replans)
+                        age, stats, self._fault_reason if mode is _FAULT else None, self._replans,
+                        self.loop_delay_s, self.gain_scale)

@@ -598,8 +598,9 @@ class RobotNode:
         loop.update(vision_dropped=self.vision_dropped)
         loop.update(bad_frames=self.bad_frames, tick_errors=self.tick_errors,
                     outbox_dropped=self._outbox.dropped)
-        if self.last_snapshot is not None:
-            loop["replans"] = self.last_snapshot.replans
+        snap = self.last_snapshot
+        if snap is not None:
+            loop.update(replans=snap.replans, loop_delay=snap.loop_delay_s, gain_scale=snap.gain_scale)
         if self._vision_latency:
             lat = sorted(self._vision_latency)
             loop["vision_to_estimate_p50"] = lat[len(lat) // 2]

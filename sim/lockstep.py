@@ -83,13 +83,17 @@ class Lockstep:
     # Torques (and brakes) reach the motors this long after the tick that computed them, as
     # over a loaded machine's network or a motor board's serial link (0: at once).
     torque_delay_s: float = 0.0
+    # The encoder counts the controller gets were sampled this long before its tick (stamped
+    # with their sample time, as a networked drive's are).
+    encoder_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         ratio = self.physics_rate_hz / self.config.control_rate_hz
         if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
             raise ValueError("physics_rate_hz must be a whole multiple of the control rate")
-        if not (math.isfinite(self.torque_delay_s) and self.torque_delay_s >= 0):
-            raise ValueError(f"torque_delay_s must be finite and >= 0, got {self.torque_delay_s!r}")
+        for name in ("torque_delay_s", "encoder_delay_s"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)!r}")
         self._steps_per_tick = int(round(ratio))
         self.field = FieldSim([ROBOT_KEY], {ROBOT_KEY: self.initial_pose},
                               robot_params=self.true_robot or self.config.robot, camera_params=self.camera_params,
@@ -131,6 +135,8 @@ class Lockstep:
         kicker_on = False  # the kicker was armed or the dribbler on last tick
         delay = self.torque_delay_s
         in_flight: deque[tuple[float, float, float] | tuple[float, None, None]] = deque()  # (due, left, right)
+        encoder_delay = self.encoder_delay_s
+        samples: deque[tuple[float, tuple[int, int]]] = deque()  # (sampled at, counts), while delayed
         start = round(sim.now_s / dt)
         end = start + int(round(duration_s * self.physics_rate_hz))
         for step in range(-(-start // spt) * spt, end, spt):  # every tick in [start, end)
@@ -152,7 +158,15 @@ class Lockstep:
             due = []
             while commands and commands[0][0] <= t + 1e-12:
                 due.append(commands.pop(0)[1])
-            result = controller.tick(t, sim.encoder(ROBOT_KEY), vision, due, kicked=sim.kicked(ROBOT_KEY))
+            if encoder_delay > 0.0:
+                samples.append((t, sim.encoder(ROBOT_KEY)))
+                while len(samples) > 1 and samples[1][0] <= t - encoder_delay + 1e-12:
+                    samples.popleft()
+                sampled_s, counts = samples[0]
+                result = controller.tick(t, counts, vision, due, encoder_time_s=sampled_s,
+                                         kicked=sim.kicked(ROBOT_KEY))
+            else:
+                result = controller.tick(t, sim.encoder(ROBOT_KEY), vision, due, kicked=sim.kicked(ROBOT_KEY))
             if result.kick is not None or result.dribble or kicker_on:
                 sim.set_kicker(ROBOT_KEY, result.kick, result.dribble)
                 kicker_on = result.kick is not None or result.dribble

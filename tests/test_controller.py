@@ -196,3 +196,41 @@ def test_early_ticks_between_encoder_samples_are_not_a_fault():
         assert out.snapshot.mode is not Mode.FAULT
     # And the speed comes from the sample times: 4 mm every 2 ms is 2 m/s.
     assert out.snapshot.v_mps == pytest.approx(2.0, rel=0.01)
+
+
+SCHEDULED = CFG.replace(adaptive={"delay_design_s": 0.02})
+
+
+def test_the_gains_follow_the_measured_loop_delay_down_and_back_up():
+    # Encoder samples 20 ms old at every tick: a 40 ms loop, twice the 20 ms design.
+    ctrl = Controller(SCHEDULED, initial_pose=Pose(0.0, 0.0, 0.0))
+    design = SCHEDULED.adaptive.delay_design_s
+    k = 0
+    for k in range(1, int(1.5 / DT)):
+        snap = _tick(ctrl, k, encoder_time_s=k * DT - 0.02).snapshot
+    assert snap.loop_delay_s == pytest.approx(0.04, rel=0.05)
+    assert snap.gain_scale == pytest.approx(design / 0.04, abs=0.051)
+    assert ctrl.terminal.gains.k_alpha_ps == pytest.approx(CFG.kinematic.k_alpha_ps * snap.gain_scale)
+    assert ctrl.channel_w.params.lam_ps == pytest.approx(CFG.adaptive.lambda_w_ps * snap.gain_scale)
+    # Fresh samples again: the configured gains are back within seconds.
+    for k in range(k + 1, k + int(8.0 / DT)):
+        snap = _tick(ctrl, k, encoder_time_s=k * DT).snapshot
+    assert snap.gain_scale == 1.0 and ctrl.channel_w.params.lam_ps == CFG.adaptive.lambda_w_ps
+    assert ctrl.terminal.gains == CFG.kinematic
+    # One sample 200 ms late (a stall of the drive's link) hardly moves it.
+    start = k + 1
+    for k in range(start, start + 50):
+        snap = _tick(ctrl, k, encoder_time_s=k * DT - (0.2 if k == start else 0.0)).snapshot
+    assert snap.gain_scale == 1.0
+
+
+def test_a_delay_design_of_zero_restores_the_configured_gains_at_once():
+    assert CFG.adaptive.delay_design_s == 0.0  # the schedule is opt-in
+    ctrl = Controller(SCHEDULED, initial_pose=Pose(0.0, 0.0, 0.0))
+    for k in range(1, int(1.0 / DT)):
+        _tick(ctrl, k, encoder_time_s=k * DT - 0.03)
+    assert ctrl.gain_scale < 1.0
+    ctrl.reconfigure(CFG.replace(adaptive={"delay_design_s": 0.0}))
+    snap = _tick(ctrl, k + 1, encoder_time_s=(k + 1) * DT - 0.03).snapshot
+    assert snap.gain_scale == 1.0 and ctrl.terminal.gains == CFG.kinematic
+    assert ctrl.channel_v.params.lam_ps == CFG.adaptive.lambda_v_ps

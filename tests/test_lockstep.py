@@ -72,3 +72,22 @@ def test_a_torque_delay_holds_each_torque_back_by_exactly_that_long():
     assert 0.0095 < first_motion - first_torque < 0.0125  # 10 ms, then the next tick sees the motion
     with pytest.raises(ValueError, match="torque_delay_s"):
         Lockstep(CFG, Pose(0.0, 0.0, 0.0), torque_delay_s=-0.001)
+    with pytest.raises(ValueError, match="encoder_delay_s"):
+        Lockstep(CFG, Pose(0.0, 0.0, 0.0), encoder_delay_s=math.inf)
+
+
+def test_a_loop_delayed_past_its_design_is_slowed_and_still_comes_to_rest():
+    # 30 ms from a wheel-speed sample to its torque, half each way (encoder stamps show their age):
+    # with the configured gains (adaptive.delay_design_s = 0, the default) the yaw loop oscillates at
+    # ±6.6-7.0 rad/s and never arrives; slowed by the measured delay, it arrives and rests.
+    scheduled = CFG.replace(adaptive={"delay_design_s": 0.02})
+    for physics in ("ideal", "mujoco"):
+        sim = Lockstep(scheduled, Pose(-1.5, -0.5, 0.0), seed=2, physics=physics, torque_delay_s=0.015,
+                       encoder_delay_s=0.015)
+        sim.schedule(0.5, SetPosition(0.5, 0.3, 1.57, seq=1))
+        tr = sim.run(12.0)
+        assert [e.kind for e in tr.events] == ["accepted", "arrived"], (physics, tr.events)
+        rest = tr["t"] > 10.0
+        assert np.abs(tr["w"][rest]).max() < 0.1, physics
+        assert np.hypot(tr["x"][rest] - 0.5, tr["y"][rest] - 0.3).max() < 0.01, physics
+        assert 0.4 < sim.controller.gain_scale < 1.0, physics
