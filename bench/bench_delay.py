@@ -43,7 +43,7 @@ from racbot.server.geometry import Pose  # noqa: E402
 from racbot.sim.lockstep import Lockstep  # noqa: E402
 from racbot.wire.commands import SetPosition  # noqa: E402
 
-DESIGN_S = 0.02  # adaptive.delay_design_s for the scheduled controller (the default is 0: off)
+DESIGN_S = 0.02  # adaptive.delay_design_s of the scheduled controller (opt-in: the default is 0)
 LAWS = {"paper": {"learned_feedback_gain": True, "delay_design_s": 0.0},
         "nominal gain": {"learned_feedback_gain": False, "delay_design_s": 0.0},
         "scheduled": {"learned_feedback_gain": False, "delay_design_s": DESIGN_S}}

@@ -169,9 +169,8 @@ class AdaptiveGains:
     learned_feedback_gain: bool = False
     # The loop delay the gains are designed for (s): measured beyond it (a loaded machine, a slow
     # link to the motors), every feedback gain, kinematic and adaptive, is slowed by
-    # delay_design_s / delay (see server/controller.py); 0 (the default, until the delay is
-    # measured directly rather than as twice the encoder's age) keeps the configured gains always.
-    # 0.02 is the value the lockstep figures in BENCHMARKS.md were measured with.
+    # delay_design_s / delay (see server/controller.py); 0 (the default for now: slowed, a robot on
+    # a loaded machine spins no more but takes 4-14 s where it took 2-3) keeps the configured gains.
     delay_design_s: float = 0.0
 
     def __post_init__(self) -> None:

@@ -14,9 +14,10 @@ The command modes are a table, ``TRANSITIONS[(mode, command)] -> mode``; a
 command with no entry leaves the mode unchanged and is rejected with the
 reason in ``REFUSALS``.  Nothing here reads a clock or does I/O.
 
-The feedback can follow the loop delay: twice the age of each encoder
-sample (the drive stamps it; the torque's way back is taken as long),
-filtered, past ``adaptive.delay_design_s`` (0, the default: never) slows
+The feedback can follow the loop delay: from computing a torque to seeing
+a sample taken under it (the drive echoes the torque's stamp; without the
+echo, twice the encoder sample's age), filtered, past
+``adaptive.delay_design_s`` (0, the default: never) slows
 every feedback loop together, its rates and gains by ``design / delay``
 and its integral actions by the square (``_schedule``;
 ``Snapshot.loop_delay_s``, ``Snapshot.gain_scale``).  A loop running late
@@ -131,12 +132,12 @@ _ARRIVAL_DWELL_S = 0.1
 # with this time constant once the ticks come on time again (s).
 _LAG_PER_GAP = 2.0
 _GAP_PEAK_DECAY_S = 2.0
-# The loop delay (how late a torque reaches the motors after the wheel-speed sample it answers,
-# beyond the loop's own sampling: the encoder sample's age at the tick, twice, for the torque's
-# way back is taken as long as the sample's way here) is followed by a filter that rises with
-# the first time constant and falls with the second (s): a delay that lasts slows the loop
-# within a fraction of a second, a lone late sample (a stall, handled as one) hardly does.  The
-# gain schedule moves in steps of _GAIN_SCALE_STEP (a rebuild of the gains each).
+# The loop delay (from computing a torque to a tick that sees a sample taken under it: measured
+# where the drive echoes the torque's stamp; else guessed as twice the encoder sample's age at
+# the tick, the torque's way out taken as long as the sample's way back) is followed by a filter
+# that rises with the first time constant and falls with the second (s): a delay that lasts
+# slows the loop within a fraction of a second, a lone late sample (a stall, handled as one)
+# hardly does.  The gain schedule moves in steps of _GAIN_SCALE_STEP (a rebuild of the gains each).
 _DELAY_RISE_S = 0.25
 _DELAY_FALL_S = 2.0
 # The gains are never slowed below this fraction: slower, a robot holding a few centimetres from
@@ -505,11 +506,14 @@ class Controller:
 
     def tick(self, now_s: float, encoder_counts: tuple[int, int],
              vision: Iterable[VisionPose] = (), commands: Iterable[Command] = (),
-             encoder_time_s: float | None = None, kicked: int = 0) -> TickResult:
+             encoder_time_s: float | None = None, kicked: int = 0,
+             torque_time_s: float | None = None) -> TickResult:
         """One control step at ``now_s`` (monotonic seconds).  ``encoder_time_s``: when the
         counts were sampled, if the drive knows (a networked drive delivers them at its own
-        rate); default ``now_s``.  ``kicked``: the id of the last kick the drive fired."""
-        result = self._motion(now_s, encoder_counts, vision, commands, encoder_time_s)
+        rate); default ``now_s``.  ``kicked``: the id of the last kick the drive fired.
+        ``torque_time_s``: when the torque driving the wheels at that sample was computed
+        (this clock), if the drive echoes it: the loop delay is then measured, not guessed."""
+        result = self._motion(now_s, encoder_counts, vision, commands, encoder_time_s, torque_time_s)
         kicker = self.kicker
         if not kicker.active:
             kicker.update(now_s, kicked)
@@ -521,7 +525,8 @@ class Controller:
         return result._replace(events=events, kick=kicker.kick, dribble=kicker.dribble)
 
     def _motion(self, now_s: float, encoder_counts: tuple[int, int], vision: Iterable[VisionPose],
-                commands: Iterable[Command], encoder_time_s: float | None) -> TickResult:
+                commands: Iterable[Command], encoder_time_s: float | None,
+                torque_time_s: float | None = None) -> TickResult:
         """The motion part of :meth:`tick`: estimate, mode, reference, control, torques."""
         cfg = self.config
         robot = cfg.robot
@@ -567,10 +572,14 @@ class Controller:
         if not counts or sample_dt > 0.0:  # a repeated sample adds nothing to the window
             counts.append((t_enc, left, right))
         # The loop delay, and the feedback slowed beyond the design (1 inside it).
-        delay = 2.0 * (now_s - t_enc)
-        span = gap if 0.0 < gap < self._stall_s else 0.0
-        tau = _DELAY_RISE_S if delay > self.loop_delay_s else _DELAY_FALL_S
-        self.loop_delay_s += (delay - self.loop_delay_s) * (1.0 - math.exp(-span / tau))
+        # Only a fresh sample measures it: a drive that went quiet repeats its last one (and is a
+        # fault of its own), and a sample older than a stall is one (handled as such).
+        if sample_dt > 0.0:
+            delay = (now_s - torque_time_s) if torque_time_s is not None else 2.0 * (now_s - t_enc)
+            span = gap if 0.0 < gap < self._stall_s else 0.0
+            if 0.0 <= delay < self._stall_s:
+                tau = _DELAY_RISE_S if delay > self.loop_delay_s else _DELAY_FALL_S
+                self.loop_delay_s += (delay - self.loop_delay_s) * (1.0 - math.exp(-span / tau))
         design = self._delay_design_s
         scale = 1.0
         if design > 0.0 and self.loop_delay_s > design:  # (design 0: the configured gains always)

@@ -29,6 +29,7 @@ class EncoderReading(NamedTuple):
     left: int
     right: int
     kicked: int = 0  # the id of the last kick the kicker fired (0: none)
+    torque_t_s: float | None = None  # when the torque driving the wheels at the sample was written (None: unknown)
 
 
 class Drive(Protocol):

@@ -38,6 +38,7 @@ class FieldDrive:
         self._reading: EncoderReading | None = None
         self._clock = RemoteClock(_ENCODER_CLOCK_WINDOW_S)
         self.bad_payloads = 0
+        self._wall_minus_mono = time.time() - time.monotonic()
         self.last_data_s: float | None = None
         self.received = threading.Event()
         self._pub = stream_publisher(session, keys.sim_torque(team, robot_id), realtime=True)
@@ -58,13 +59,17 @@ class FieldDrive:
                 self.bad_payloads += 1
             else:
                 self._clock.observe(enc.t, received_s)
-                self._reading = EncoderReading(self._clock.to_local(enc.t), enc.left, enc.right, enc.kicked)
+                # The echoed torque stamp is ours (time.time() at write): back to the monotonic clock.
+                torque_t = None if enc.torque_t is None else enc.torque_t - self._wall_minus_mono
+                self._reading = EncoderReading(self._clock.to_local(enc.t), enc.left, enc.right, enc.kicked, torque_t)
                 self.last_data_s = received_s
         return self._reading
 
     def write(self, now_s: float, torque_left_nm: float, torque_right_nm: float, brake: bool = False,
               kick: tuple[int, float] | None = None, dribble: bool = False) -> None:
-        self._pub.put(wire.Torque(time.time(), torque_left_nm, torque_right_nm, brake=brake,
+        wall = time.time()
+        self._wall_minus_mono = wall - time.monotonic()
+        self._pub.put(wire.Torque(wall, torque_left_nm, torque_right_nm, brake=brake,
                                   hold=self.hold_s, kick=kick, dribble=dribble).encode())
 
     def vision(self, now_s: float) -> list[VisionPose]:

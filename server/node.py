@@ -509,7 +509,8 @@ class RobotNode:
         vision, sent = self._vision_poses()
         vision += self.drive.vision(now)
         result = self.controller.tick(now, (reading.left, reading.right), vision, commands,
-                                      encoder_time_s=reading.t_s, kicked=reading.kicked)
+                                      encoder_time_s=reading.t_s, kicked=reading.kicked,
+                                      torque_time_s=reading.torque_t_s)
         self.drive.write(now, result.torque_left_nm, result.torque_right_nm, brake=result.brake,
                          kick=result.kick, dribble=result.dribble)
         if sent:  # vision-to-estimate: frame sent -> estimate updated and torques out (UNIX clocks)

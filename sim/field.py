@@ -332,27 +332,30 @@ class SimDrive:
         self._t0 = t0_s
         self.hold_s = hold_s
         self._coast_at: float | None = None  # field time the last torque stops driving
+        self._driving_since: float | None = None  # when the torque driving the wheels was written
         self.last_data_s: float | None = None
 
     def read(self, now_s: float) -> EncoderReading:
         if self._coast_at is not None and now_s - self._t0 > self._coast_at:
             self.field.advance(self._coast_at)
             self.field.set_torque(self.KEY, 0.0, 0.0)
-            self._coast_at = None
+            self._coast_at = self._driving_since = None
         self.field.advance(now_s - self._t0)
         left, right = self.field.encoder(self.KEY)
         self.last_data_s = now_s
-        return EncoderReading(self._t0 + self.field.now_s, left, right, self.field.kicked(self.KEY))
+        return EncoderReading(self._t0 + self.field.now_s, left, right, self.field.kicked(self.KEY),
+                              self._driving_since)
 
     def write(self, now_s: float, torque_left_nm: float, torque_right_nm: float, brake: bool = False,
               kick: tuple[int, float] | None = None, dribble: bool = False) -> None:
         self.field.set_kicker(self.KEY, kick, dribble)
         if brake:
             self.field.brake(self.KEY)
-            self._coast_at = None
+            self._coast_at = self._driving_since = None
         else:
             self.field.set_torque(self.KEY, torque_left_nm, torque_right_nm)
             self._coast_at = None if self.hold_s is None else now_s - self._t0 + self.hold_s
+            self._driving_since = now_s
 
     def vision(self, now_s: float) -> list[VisionPose]:
         out = []

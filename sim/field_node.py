@@ -93,10 +93,13 @@ class FieldNode:
             raise ValueError(f"torque_timeout_s must be > 0 s, got {torque_timeout_s!r}")
         self._torque_timeout_s = torque_timeout_s
         # Every key present from the start: callbacks replace values, never resize the dict.
-        # (left N·m, right N·m, time.monotonic() of receipt, brake, hold s or inf, kick, dribble);
-        # never received: -inf.
-        self._torques: dict[RobotKey, tuple[float, float, float, bool, float, tuple[int, float] | None, bool]] = {
-            key: (0.0, 0.0, -math.inf, False, math.inf, None, False) for key in self.robots}
+        # (left N·m, right N·m, time.monotonic() of receipt, brake, hold s or inf, kick, dribble,
+        # the Torque's own t); never received: -inf.
+        self._torques: dict[RobotKey, tuple[float, float, float, bool, float, tuple[int, float] | None, bool,
+                                            float]] = {
+            key: (0.0, 0.0, -math.inf, False, math.inf, None, False, 0.0) for key in self.robots}
+        # The t of the Torque driving each robot's wheels (None: coasting or braked), echoed in its Encoder.
+        self._driving: dict[RobotKey, float | None] = {key: None for key in self.robots}
         self._kickers: dict[RobotKey, tuple[tuple[int, float] | None, bool]] = {key: (None, False)
                                                                                for key in self.robots}
         self._trips = 0
@@ -138,7 +141,7 @@ class FieldNode:
                 tq = wire.Torque.decode(sample.payload.to_bytes())
                 # One atomic store; the loop reads the newest.
                 self._torques[key] = (tq.left, tq.right, time.monotonic(), tq.brake,
-                                      math.inf if tq.hold is None else tq.hold, tq.kick, tq.dribble)
+                                      math.inf if tq.hold is None else tq.hold, tq.kick, tq.dribble, tq.t)
             except Exception:
                 self._count_bad()
         return on_torque
@@ -206,7 +209,7 @@ class FieldNode:
             t_sim = self.t0_unix + sim.now_s
             for key, pub in self._encoder_pubs.items():
                 left, right = sim.encoder(key)
-                pub.put(wire.Encoder(t_sim, left, right, sim.kicked(key)).encode())
+                pub.put(wire.Encoder(t_sim, left, right, sim.kicked(key), self._driving[key]).encode())
             frames = sim.arrived_frames(now_s)
             for f in frames:
                 self._vision_pub.put(wire.VisionFrame(
@@ -239,8 +242,10 @@ class FieldNode:
 
         The kicker and dribbler follow the newest Torque while it is fresh; a stale one disarms them."""
         sim, timeout = self.sim, self._torque_timeout_s
-        for key, (left, right, received, brake, hold, kick, dribble) in self._torques.items():
+        driving = self._driving
+        for key, (left, right, received, brake, hold, kick, dribble, sent) in self._torques.items():
             age = now_mono - received
+            driving[key] = sent if age <= timeout and not brake and age <= hold else None
             kicker = (kick, dribble) if age <= timeout else (None, False)
             if kicker != self._kickers[key]:
                 self._kickers[key] = kicker

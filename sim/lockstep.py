@@ -136,7 +136,9 @@ class Lockstep:
         delay = self.torque_delay_s
         in_flight: deque[tuple[float, float, float] | tuple[float, None, None]] = deque()  # (due, left, right)
         encoder_delay = self.encoder_delay_s
-        samples: deque[tuple[float, tuple[int, int]]] = deque()  # (sampled at, counts), while delayed
+        # (sampled at, counts, the tick whose torque drove the wheels then), while delayed
+        samples: deque[tuple[float, tuple[int, int], float | None]] = deque()
+        driving: float | None = None  # the tick whose torque drives the wheels now (None: braked)
         start = round(sim.now_s / dt)
         end = start + int(round(duration_s * self.physics_rate_hz))
         for step in range(-(-start // spt) * spt, end, spt):  # every tick in [start, end)
@@ -146,8 +148,10 @@ class Lockstep:
                 sim.advance(due_s)
                 if left is None:
                     sim.brake(ROBOT_KEY)
+                    driving = None
                 else:
                     sim.set_torque(ROBOT_KEY, left, right)
+                    driving = due_s - delay
             sim.advance(t)
             vision = []
             for frame in sim.arrived_frames(t):
@@ -159,14 +163,15 @@ class Lockstep:
             while commands and commands[0][0] <= t + 1e-12:
                 due.append(commands.pop(0)[1])
             if encoder_delay > 0.0:
-                samples.append((t, sim.encoder(ROBOT_KEY)))
+                samples.append((t, sim.encoder(ROBOT_KEY), driving))
                 while len(samples) > 1 and samples[1][0] <= t - encoder_delay + 1e-12:
                     samples.popleft()
-                sampled_s, counts = samples[0]
+                sampled_s, counts, driven_by = samples[0]
                 result = controller.tick(t, counts, vision, due, encoder_time_s=sampled_s,
-                                         kicked=sim.kicked(ROBOT_KEY))
+                                         kicked=sim.kicked(ROBOT_KEY), torque_time_s=driven_by)
             else:
-                result = controller.tick(t, sim.encoder(ROBOT_KEY), vision, due, kicked=sim.kicked(ROBOT_KEY))
+                result = controller.tick(t, sim.encoder(ROBOT_KEY), vision, due, kicked=sim.kicked(ROBOT_KEY),
+                                         torque_time_s=driving)
             if result.kick is not None or result.dribble or kicker_on:
                 sim.set_kicker(ROBOT_KEY, result.kick, result.dribble)
                 kicker_on = result.kick is not None or result.dribble
@@ -176,8 +181,10 @@ class Lockstep:
                                  else (t + delay, result.torque_left_nm, result.torque_right_nm))
             elif result.brake:
                 sim.brake(ROBOT_KEY)
+                driving = None
             else:
                 sim.set_torque(ROBOT_KEY, result.torque_left_nm, result.torque_right_nm)
+                driving = t
             if result.events:
                 events.extend(result.events)
             snap = result.snapshot

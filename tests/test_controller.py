@@ -198,7 +198,7 @@ def test_early_ticks_between_encoder_samples_are_not_a_fault():
     assert out.snapshot.v_mps == pytest.approx(2.0, rel=0.01)
 
 
-SCHEDULED = CFG.replace(adaptive={"delay_design_s": 0.02})
+SCHEDULED = CFG.replace(adaptive={"delay_design_s": 0.02})  # the schedule is opt-in
 
 
 def test_the_gains_follow_the_measured_loop_delay_down_and_back_up():
@@ -225,7 +225,6 @@ def test_the_gains_follow_the_measured_loop_delay_down_and_back_up():
 
 
 def test_a_delay_design_of_zero_restores_the_configured_gains_at_once():
-    assert CFG.adaptive.delay_design_s == 0.0  # the schedule is opt-in
     ctrl = Controller(SCHEDULED, initial_pose=Pose(0.0, 0.0, 0.0))
     for k in range(1, int(1.0 / DT)):
         _tick(ctrl, k, encoder_time_s=k * DT - 0.03)
@@ -234,3 +233,14 @@ def test_a_delay_design_of_zero_restores_the_configured_gains_at_once():
     snap = _tick(ctrl, k + 1, encoder_time_s=(k + 1) * DT - 0.03).snapshot
     assert snap.gain_scale == 1.0 and ctrl.terminal.gains == CFG.kinematic
     assert ctrl.channel_v.params.lam_ps == CFG.adaptive.lambda_v_ps
+
+
+def test_a_drive_that_repeats_its_last_sample_does_not_read_as_a_late_loop():
+    # A quiet drive hands the same reading tick after tick (a fault of its own, after 1 s):
+    # its growing age is not a loop delay, and the gains stay as they are.
+    ctrl = Controller(SCHEDULED, initial_pose=Pose(0.0, 0.0, 0.0))
+    for k in range(1, 100):
+        _tick(ctrl, k, encoder_time_s=k * DT, torque_time_s=(k - 1) * DT)
+    for k in range(100, 100 + int(0.8 / DT)):
+        snap = _tick(ctrl, k, encoder_time_s=99 * DT, torque_time_s=98 * DT).snapshot
+    assert snap.loop_delay_s < 0.005 and snap.gain_scale == 1.0

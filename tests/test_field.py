@@ -262,8 +262,11 @@ def test_field_node_over_zenoh():
         seen: dict[str, object] = {}
         start: list[float] = []
 
+        echoes: set[float | None] = set()
+
         def on_encoder(sample) -> None:
-            seen["encoder"] = wire.Encoder.decode(sample.payload.to_bytes())
+            seen["encoder"] = enc = wire.Encoder.decode(sample.payload.to_bytes())
+            echoes.add(enc.torque_t)
             got_encoder.set()
 
         def on_frame(sample) -> None:
@@ -300,11 +303,17 @@ def test_field_node_over_zenoh():
         deadline = time.monotonic() + WAIT_S
         while True:  # re-sent until seen: a put racing the route set-up may be lost
             torque.put(b"\xc1 not msgpack")
-            torque.put(wire.Torque(0.0, TORQUE_NM, TORQUE_NM).encode())
+            torque.put(wire.Torque(4321.0, TORQUE_NM, TORQUE_NM).encode())
             if moved.wait(0.05):
                 break
             assert time.monotonic() < deadline, "truth never moved"
         assert node.stats().bad_payloads >= 1
+        # The encoders echo the stamp of the torque driving the wheels (none before it came).
+        assert None in echoes
+        deadline = time.monotonic() + WAIT_S
+        while 4321.0 not in echoes:
+            assert time.monotonic() < deadline, f"no encoder echoed the torque's stamp: {echoes}"
+            moved.wait(0.01)
         # The torques stop, as when the robot's process dies: the field's motor
         # drivers brake B0 to a stop instead of applying the last torque forever.
         assert still.wait(WAIT_S), "B0 kept moving after its torques stopped"
@@ -344,15 +353,19 @@ def test_the_field_applies_a_torque_for_its_hold_then_coasts_then_brakes():
     node = FieldNode(NetConfig(listen=(f"tcp/127.0.0.1:{free_port()}",), connect=(), mode="router",
                                prefix="holdtest"), [B0], camera_params=EXACT, seed=1)
     try:
-        node._torques[B0] = (0.1, 0.1, 50.0, False, 0.02, None, False)  # arrived at t = 50 s, to hold 20 ms
+        # Arrived at t = 50 s, to hold 20 ms, stamped 1234.5 by the robot.
+        node._torques[B0] = (0.1, 0.1, 50.0, False, 0.02, None, False, 1234.5)
         node._apply_torques(50.01)
         assert node.sim.torques[B0] == (0.1, 0.1) and B0 not in node.sim.braking  # driving
+        assert node._driving[B0] == 1234.5  # the encoders echo the torque driving the wheels
         node._apply_torques(50.03)
         assert node.sim.torques[B0] == (0.0, 0.0) and B0 not in node.sim.braking  # past its hold: coasting
+        assert node._driving[B0] is None
         node._apply_torques(50.0 + node._torque_timeout_s + 0.01)
         assert B0 in node.sim.braking  # no torque for the watchdog's timeout: braked
-        node._torques[B0] = (0.1, 0.1, 60.0, False, math.inf, None, False)  # no hold: until replaced
+        node._torques[B0] = (0.1, 0.1, 60.0, False, math.inf, None, False, 1240.0)  # no hold: until replaced
         node._apply_torques(60.2)
         assert node.sim.torques[B0] == (0.1, 0.1) and B0 not in node.sim.braking
+        assert node._driving[B0] == 1240.0
     finally:
         node.close()

@@ -78,8 +78,8 @@ def test_a_torque_delay_holds_each_torque_back_by_exactly_that_long():
 
 def test_a_loop_delayed_past_its_design_is_slowed_and_still_comes_to_rest():
     # 30 ms from a wheel-speed sample to its torque, half each way (encoder stamps show their age):
-    # with the configured gains (adaptive.delay_design_s = 0, the default) the yaw loop oscillates at
-    # ±6.6-7.0 rad/s and never arrives; slowed by the measured delay, it arrives and rests.
+    # with the configured gains always (adaptive.delay_design_s = 0, the default) the yaw loop
+    # oscillates at ±6.6-7.0 rad/s and never arrives; slowed by the measured delay, it arrives and rests.
     scheduled = CFG.replace(adaptive={"delay_design_s": 0.02})
     for physics in ("ideal", "mujoco"):
         sim = Lockstep(scheduled, Pose(-1.5, -0.5, 0.0), seed=2, physics=physics, torque_delay_s=0.015,

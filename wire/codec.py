@@ -610,25 +610,32 @@ class Encoder:
     """Field -> robot: whole encoder counts of both wheels since the field started.
 
     ``kicked``: the id of the last kick the robot's kicker fired (0: none yet).
+    ``torque_t``: the ``t`` of the Torque driving the wheels when the counts were
+    sampled (None: none did, the wheels coasted or braked), so the robot can
+    time its loop on its own clock.
     """
 
     t: float
     left: int
     right: int
     kicked: int = 0
+    torque_t: float | None = None
 
-    FIELDS = ("t", "counts", "kicked", "ver")
+    FIELDS = ("t", "counts", "kicked", "torque_t", "ver")
 
     def encode(self) -> bytes:
+        msg: dict[str, Any] = {"t": self.t, "counts": [self.left, self.right]}
         if self.kicked:
-            return pack({"t": self.t, "counts": [self.left, self.right], "kicked": self.kicked})
-        return pack({"t": self.t, "counts": [self.left, self.right]})
+            msg["kicked"] = self.kicked
+        if self.torque_t is not None:
+            msg["torque_t"] = self.torque_t
+        return pack(msg)
 
     @staticmethod
     def decode(data: bytes) -> "Encoder":
         r = _Reader(unpack(data, MAX_COMMAND_BYTES), "encoder", Encoder.FIELDS)
         left, right = r.integers("counts", 2)
-        return Encoder(r.number("t"), left, right, r.integer("kicked", 0, lo=0))
+        return Encoder(r.number("t"), left, right, r.integer("kicked", 0, lo=0), r.number("torque_t", None))
 
 
 @dataclass(frozen=True, slots=True)
