@@ -141,8 +141,8 @@ _GAP_PEAK_DECAY_S = 2.0
 _DELAY_RISE_S = 0.25
 _DELAY_FALL_S = 2.0
 # The gains are never slowed below this fraction: slower, a robot holding a few centimetres from
-# its goal no longer overcomes its own friction (measured beside two busy processes, where the
-# delay filter read 0.1-0.2 s).  Past delay_design_s / _GAIN_SCALE_MIN the loop is unprotected.
+# its goal no longer overcomes its own friction (at 0.1, live beside two busy processes, one
+# stopped 24 mm short for 30 s).  Past delay_design_s / _GAIN_SCALE_MIN the loop is unprotected.
 _GAIN_SCALE_MIN = 0.3
 _GAIN_SCALE_STEP = 0.05
 # Reported before the first vision frame (``Snapshot.localized`` is False).
