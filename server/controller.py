@@ -254,7 +254,6 @@ class Controller:
         self.kicker = Kicker()
         self.loop_delay_s = 0.0  # the loop delay, filtered (see _DELAY_RISE_S)
         self.gain_scale = 1.0    # the feedback gains' schedule: 1 within the design delay
-        self._kinematic = config.kinematic
         self._derive()
         if initial_pose is not None:
             self.planner.hold(now_s, initial_pose)
@@ -300,8 +299,7 @@ class Controller:
                 a, lambda_v_ps=a.lambda_v_ps * scale, lambda_w_ps=a.lambda_w_ps * scale,
                 eps_inertia_v=a.eps_inertia_v * sq, eps_friction_v=a.eps_friction_v * sq, eps_bias_v=a.eps_bias_v * sq,
                 eps_inertia_w=a.eps_inertia_w * sq, eps_friction_w=a.eps_friction_w * sq, eps_bias_w=a.eps_bias_w * sq)
-        self._kinematic = k
-        self.terminal.gains = k
+        self.terminal.gains = k  # the scheduled kinematic gains: Kanayama's law reads them here too
         scheduled = cfg if scale == 1.0 else dataclasses.replace(cfg, kinematic=k, adaptive=a)
         for channel, angular in ((self.channel_v, False), (self.channel_w, True)):
             channel.params = _channel_params(scheduled, angular)
@@ -675,7 +673,7 @@ class Controller:
             return self._idle_result(now_s, pose, ref, v_meas, w_meas, events)
 
         error = pose_error(pose, ref.pose())
-        v_d, w_d = kanayama(error, ref.v, ref.w, self._kinematic, self._alpha_max)
+        v_d, w_d = kanayama(error, ref.v, ref.w, self.terminal.gains, self._alpha_max)
         terminal = False
         if self.mode is _POSITION and self._target is not None and self.planner.finished(now_s):
             if self._path_end_s is None:
