@@ -1,18 +1,22 @@
 """Loop delay: how late may torques land before a robot can no longer come to rest at its goal?
 
-    .venv/bin/python bench/bench_delay.py [--delays 0,10,16,20,30,40,60] [--live 3]
+    .venv/bin/python bench/bench_delay.py [--delays 0,10,20,30,40,60,80,100] [--live 3]
 
 Lockstep (deterministic, simulated time): a robot at (-1.5, -0.5, 0) is sent
 to (0.5, 0.3, h=1.57) (the README's move) and watched for 12 s while the
 loop is ``delay`` ms long, half each way: every encoder sample reaches the
 controller (stamped with its sample time) and every torque the motors that
-much late.  Three controllers, in the same run:
+much late.  Four controllers, in the same run:
 
 - ``paper``: the errata's eq. 12 (``adaptive.learned_feedback_gain``), the
+  measured speeds fed back (``adaptive.delay_compensation = false``), the
   configured gains always (``adaptive.delay_design_s = 0``);
-- ``nominal gain``: this checkout's adaptive law, the configured gains always;
-- ``scheduled``: this checkout's law with the gains slowed by the measured
-  delay past ``adaptive.delay_design_s`` = 20 ms (opt-in; the default is 0).
+- ``nominal gain``: this checkout's adaptive law, otherwise as ``paper``;
+- ``scheduled``: ``nominal gain`` with the gains slowed by the measured
+  delay past ``adaptive.delay_design_s`` = 20 ms (opt-in; the default is 0);
+- ``compensated``: this checkout's defaults: ``nominal gain`` with the
+  estimate and the speeds carried over the loop delay by the torques sent
+  since (a Smith predictor).
 
 On the ideal plant and on MuJoCo contact physics (wheels that slip, finite
 grip).  Each row: whether and when (after the command) it arrived, its
@@ -44,9 +48,10 @@ from racbot.sim.lockstep import Lockstep  # noqa: E402
 from racbot.wire.commands import SetPosition  # noqa: E402
 
 DESIGN_S = 0.02  # adaptive.delay_design_s of the scheduled controller (opt-in: the default is 0)
-LAWS = {"paper": {"learned_feedback_gain": True, "delay_design_s": 0.0},
-        "nominal gain": {"learned_feedback_gain": False, "delay_design_s": 0.0},
-        "scheduled": {"learned_feedback_gain": False, "delay_design_s": DESIGN_S}}
+LAWS = {"paper": {"learned_feedback_gain": True, "delay_design_s": 0.0, "delay_compensation": False},
+        "nominal gain": {"learned_feedback_gain": False, "delay_design_s": 0.0, "delay_compensation": False},
+        "scheduled": {"learned_feedback_gain": False, "delay_design_s": DESIGN_S, "delay_compensation": False},
+        "compensated": {"learned_feedback_gain": False, "delay_design_s": 0.0, "delay_compensation": True}}
 
 
 def lockstep_row(delay_ms: float, physics: str, law: dict) -> tuple[str, float, float, float]:
@@ -106,18 +111,6 @@ def live_runs(runs: int) -> None:
         print(f"| {name} | {k + 1} | {arrived} | {pos:.1f} | {head:.2f} | {late:.1f} | {delay:.0f} | {scale:.2f} |")
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--delays", default="0,10,16,20,30,40,60", help="loop delays to try, ms ('': none)")
-    ap.add_argument("--live", type=int, default=0, metavar="N", help="also N live runs a law under load")
-    args = ap.parse_args()
-    delays = [float(d) for d in args.delays.split(",") if d.strip()]
-    if delays:
-        lockstep_table(delays)
-    if args.live:
-        live_runs(args.live)
-
-
 def lockstep_table(delays: list[float]) -> None:
     print("lockstep: (-1.5, -0.5, 0) to (0.5, 0.3, h=1.57), 12 s, the loop delayed half each way")
     print("| plant | loop delay ms | controller | arrived after | max |ω| after 10 s, rad/s | gain_scale "
@@ -129,6 +122,19 @@ def lockstep_table(delays: list[float]) -> None:
                 arrived, w, scale, theta = lockstep_row(delay, physics, law)
                 print(f"| {physics} | {delay:g} | {name} | {arrived} | {w:.2f} | {scale:.2f} | {theta:.2f} |",
                       flush=True)
+
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--delays", default="0,10,20,30,40,60,80,100", help="loop delays to try, ms ('': none)")
+    ap.add_argument("--live", type=int, default=0, metavar="N", help="also N live runs a law under load")
+    args = ap.parse_args()
+    delays = [float(d) for d in args.delays.split(",") if d.strip()]
+    if delays:
+        lockstep_table(delays)
+    if args.live:
+        live_runs(args.live)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,8 @@
 
     .venv/bin/python bench/bench_tick.py [--seconds 20]
 
-Prints a table: the controller tick (median, p99 µs) while driving, its EKF
+Prints a table: the controller tick (median, p99 µs) while driving (also
+through a 40 ms loop, with the delay compensation on and off), its EKF
 predict and vision update parts, and the lockstep speed (simulated seconds
 per wall second) at 500 Hz control / 1 kHz physics.  A floor is measured in
 the same run for comparison: the cost of a bare 3x3 numpy ``F P Fᵀ``, the
@@ -28,10 +29,12 @@ def _pct(samples: list[float], q: float) -> float:
     return float(np.percentile(samples, q))
 
 
-def bench_ticks(seconds: float) -> dict[str, list[float]]:
-    """Time each controller tick inside a lockstep drive (commands and vision included)."""
-    cfg = default_config()
-    sim = Lockstep(cfg, Pose(-2.0, -1.0, 0.0), seed=1)
+def bench_ticks(seconds: float, name: str = "tick", delay_s: float = 0.0,
+                compensation: bool = True) -> dict[str, list[float]]:
+    """Time each controller tick inside a lockstep drive (commands and vision included), the loop
+    ``delay_s`` long (half each way) and the delay compensation on or off."""
+    cfg = default_config().replace(adaptive={"delay_compensation": compensation})
+    sim = Lockstep(cfg, Pose(-2.0, -1.0, 0.0), seed=1, torque_delay_s=delay_s / 2, encoder_delay_s=delay_s / 2)
     for i, angle in enumerate((0.0, 1.3, -1.0, 2.5)):
         sim.schedule(0.2 + i * seconds / 4, SetVelocity(1.0, angle))
     real_tick = sim.controller.tick
@@ -45,7 +48,7 @@ def bench_ticks(seconds: float) -> dict[str, list[float]]:
 
     sim.controller.tick = timed  # type: ignore[method-assign]
     sim.run(seconds)
-    return {"tick": ticks[50:]}
+    return {name: ticks[50:]}
 
 
 def bench_estimator(n: int) -> dict[str, list[float]]:
@@ -97,6 +100,8 @@ def main() -> None:
 
     rows = {}
     rows.update(bench_ticks(args.seconds))
+    rows.update(bench_ticks(args.seconds, "tick, 40 ms loop, compensated", 0.04))
+    rows.update(bench_ticks(args.seconds, "tick, 40 ms loop, uncompensated", 0.04, compensation=False))
     rows.update(bench_estimator(int(args.seconds * 500)))
     rows["floor: numpy 3x3 F P Fᵀ"] = bench_floor(int(args.seconds * 500))
     floor = statistics.median(rows["floor: numpy 3x3 F P Fᵀ"])

@@ -172,6 +172,10 @@ class AdaptiveGains:
     # delay_design_s / delay (see server/controller.py); 0 (the default for now: slowed, a robot on
     # a loaded machine spins no more but takes 4-14 s where it took 2-3) keeps the configured gains.
     delay_design_s: float = 0.0
+    # Feed back the speeds the wheels have by now, not the ones the encoders last saw: the measured
+    # speeds carried over the loop delay by the torques sent since (a Smith predictor on the learned
+    # model; see server/controller.py).  False feeds back the measured speeds, as the paper does.
+    delay_compensation: bool = True
 
     def __post_init__(self) -> None:
         _check(self, positive=("lambda_v_ps", "lambda_w_ps", "bound_low", "bound_high", "bias_max_fraction"),

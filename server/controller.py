@@ -14,14 +14,17 @@ The command modes are a table, ``TRANSITIONS[(mode, command)] -> mode``; a
 command with no entry leaves the mode unchanged and is rejected with the
 reason in ``REFUSALS``.  Nothing here reads a clock or does I/O.
 
-The feedback can follow the loop delay: from computing a torque to seeing
-a sample taken under it (the drive echoes the torque's stamp; without the
-echo, twice the encoder sample's age), filtered, past
-``adaptive.delay_design_s`` (0, the default: never) slows
-every feedback loop together, its rates and gains by ``design / delay``
-and its integral actions by the square (``_schedule``;
-``Snapshot.loop_delay_s``, ``Snapshot.gain_scale``).  A loop running late
-otherwise breaks into a saturated yaw oscillation at the goal.
+The loop is late: from computing a torque to seeing a sample taken under
+it (the drive echoes the torque's stamp; without the echo, twice the
+encoder sample's age).  The odometry is stamped when the encoders were
+sampled, and the feedback acts on the estimate and the measured speeds
+carried over that delay by the torques sent since (``_carried``, a Smith
+predictor on the learned model; ``adaptive.delay_compensation``).  Fed
+back as measured, a loop 30 ms late breaks into a saturated yaw
+oscillation at the goal.  Past ``adaptive.delay_design_s`` (0, the default:
+never) the filtered delay also slows every feedback loop together, its
+rates and gains by ``design / delay`` and its integral actions by the
+square (``_schedule``; ``Snapshot.loop_delay_s``, ``Snapshot.gain_scale``).
 
 Safety, whatever the reference, the estimate or the clock do
 (``config.SafetyParams``):
@@ -52,12 +55,13 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import deque
+from itertools import chain, islice
 from dataclasses import dataclass
 from enum import Enum
 from typing import Iterable, NamedTuple
 
 from racbot.server.adaptive import AdaptiveChannel, ChannelParams
-from racbot.server.allocation import wheel_torques
+from racbot.server.allocation import body_wrench, wheel_torques
 from racbot.wire.commands import Command, Dribble, Halt, Kick, SetPosition, SetVelocity
 from racbot.server.geometry import Pose, VisionPose, pose_error, wrap_angle
 from racbot.server.config import ControllerConfig
@@ -145,6 +149,9 @@ _DELAY_FALL_S = 2.0
 # stopped 24 mm short for 30 s).  Past delay_design_s / _GAIN_SCALE_MIN the loop is unprotected.
 _GAIN_SCALE_MIN = 0.3
 _GAIN_SCALE_STEP = 0.05
+# Delay compensation carries the measured speeds forward over at most this long (s): a sample
+# older than that is a stall, handled as one.
+_PREDICT_HORIZON_S = 0.1
 # Reported before the first vision frame (``Snapshot.localized`` is False).
 _UNKNOWN_POSE = Pose(0.0, 0.0, 0.0)
 _HALTED_REASON = "robot stopped and holds its pose"
@@ -229,6 +236,7 @@ class Controller:
         self.channel_v = AdaptiveChannel(_channel_params(config, angular=False), adapt=config.adaptive.enabled)
         self.channel_w = AdaptiveChannel(_channel_params(config, angular=True), adapt=config.adaptive.enabled)
         self._counts: deque[tuple[float, int, int]] = deque(maxlen=_SPEED_WINDOW + 1)
+        self._sent: deque[tuple[float, float, float]] = deque()  # (tick, F, M) of the torques sent, newest last
         self._last_t: float | None = None
         self._target: Pose | None = None
         self._heading_given = False
@@ -315,6 +323,7 @@ class Controller:
         self._stall_s = safety.stall_s
         self._gap_peak = 0.0
         self._delay_design_s = cfg.adaptive.delay_design_s
+        self._compensate = cfg.adaptive.delay_compensation
         self._lag2_m2, self._lag_rad = safety.replan_lag_m ** 2, safety.replan_lag_rad
         self.limiter.v_limit = lim.v_max_mps if self._cmd_v_max is None else min(lim.v_max_mps, self._cmd_v_max)
         self._a_max, self._d_max, self._alpha_max = lim.a_max_mps2, lim.d_max_mps2, lim.alpha_max_radps2
@@ -372,6 +381,7 @@ class Controller:
 
     def _rest_output(self) -> None:
         self.limiter.reset(0.0, 0.0)
+        self._sent.clear()
         self._correction, self._correction_rate = (0.0, 0.0), (0.0, 0.0)
 
     # -- commands -----------------------------------------------------------
@@ -585,7 +595,7 @@ class Controller:
             scale = max(_GAIN_SCALE_MIN, math.floor(scale / _GAIN_SCALE_STEP) * _GAIN_SCALE_STEP)
         if scale != self.gain_scale:
             self._schedule(scale)
-        self.estimator.predict(now_s, d_left, d_right)
+        self.estimator.predict(t_enc, d_left, d_right)  # the travel up to the sample, stamped when it was taken
         v_meas, w_meas = self._wheel_speeds()
         if stalled and self.estimator.initialized:
             # Where the travel over the gap happened is unknown: no vision frame captured in
@@ -672,14 +682,20 @@ class Controller:
             # anchored on a pose the encoders have not caught up with: hold the wheels.
             return self._idle_result(now_s, pose, ref, v_meas, w_meas, events)
 
-        error = pose_error(pose, ref.pose())
+        # The feedback acts on where the robot is by now, at the speeds it has by now: the estimate
+        # and the measured speeds carried over the loop delay (delay compensation), or as measured.
+        here, v_fb, w_fb = pose, v_meas, w_meas
+        if self._compensate:
+            seen = torque_time_s if torque_time_s is not None else now_s - self.loop_delay_s
+            here, v_fb, w_fb = self._carried(now_s, seen, pose, v_meas, w_meas)
+        error = pose_error(here, ref.pose())
         v_d, w_d = kanayama(error, ref.v, ref.w, self.terminal.gains, self._alpha_max)
         terminal = False
         if self.mode is _POSITION and self._target is not None and self.planner.finished(now_s):
             if self._path_end_s is None:
                 self._path_end_s = now_s
             blend = min(1.0, (now_s - self._path_end_s) / cfg.kinematic.blend_time_s)
-            v_t, w_t = self.terminal.command(pose, self._target, self._heading_given)
+            v_t, w_t = self.terminal.command(here, self._target, self._heading_given)
             v_d += blend * (v_t - v_d)
             w_d += blend * (w_t - w_d)
             terminal = True
@@ -694,14 +710,18 @@ class Controller:
         # Limits on the output, whatever the reference does: the active speed limit (or the
         # reference's own speed while it brakes from above it), the field boundary, the rates.
         self.limiter.lag(_LAG_PER_GAP * self._gap_peak)
-        v_d, w_d = self.limiter.limit(v_d, w_d, ref.v, ref.w, pose, step, brake_step)
+        v_d, w_d = self.limiter.limit(v_d, w_d, ref.v, ref.w, here, step, brake_step)
         vd_rate, wd_rate = self._rates(v_d, w_d, ref, dt)
 
-        force = self.channel_v.output(v_meas, v_d, vd_rate)
-        moment = self.channel_w.output(w_meas, w_d, wd_rate)
+        force = self.channel_v.output(v_fb, v_d, vd_rate)
+        moment = self.channel_w.output(w_fb, w_d, wd_rate)
         alloc = wheel_torques(force, moment, robot)
         self.channel_v.adapt_step(dt, alloc.saturated)
         self.channel_w.adapt_step(dt, alloc.saturated)
+        sent = self._sent
+        sent.append((now_s, *body_wrench(alloc.torque_left_nm, alloc.torque_right_nm, robot)))
+        while sent[0][0] < now_s - _PREDICT_HORIZON_S:
+            sent.popleft()
 
         snap = self._snapshot(now_s, pose, ref, error, v_meas, w_meas, v_d, w_d,
                               alloc.torque_left_nm, alloc.torque_right_nm, alloc.scale, terminal)
@@ -716,6 +736,56 @@ class Controller:
             return True
         return (mode is _POSITION and abs(wrap_angle(ref.h - pose.h)) > self._lag_rad
                 and not self.planner.finished(now_s))
+
+    def _carried(self, now_s: float, seen_s: float, pose: Pose, v: float, w: float) -> tuple[Pose, float, float]:
+        """The estimate and the measured speeds carried to ``now_s`` by the torques not yet seen.
+
+        The newest sample was taken under the torque computed at ``seen_s``: the estimate
+        (its odometry) is that of then, and the speeds, averaged over the count window, of
+        half a window before.  The torques sent since (each until the next, the newest
+        until now) accelerate the learned model of each channel from the measured speeds,
+        and those speeds move the pose on from ``seen_s``: a Smith predictor, so the feedback
+        acts on the motion the torques being computed will meet, not on one a loop delay
+        old.  Without history (at rest, after a stall) the estimate and the speeds stand.
+        """
+        sent, counts = self._sent, self._counts
+        if not sent or len(counts) < 2:
+            return pose, v, w
+        start = seen_s - 0.5 * (counts[-1][0] - counts[0][0])
+        moved = seen_s - 0.5 * self._period_s  # the torque written just after its tick's stamp is unseen too
+        first = len(sent)
+        while first > 0 and sent[first - 1][0] > start:
+            first -= 1
+        if first == len(sent):
+            return pose, v, w
+        # Each channel's learned model, ṡ = (u − θ₂ s − θ₃ − u_c sgn s) / θ₁ (θ₃ stands for minus the
+        # disturbance), and the heading's cosine and sine turned on by each tick's small turn (no
+        # trigonometry in the loop): this runs once per unseen torque, 20 a tick through a 40 ms loop.
+        cv, cw = self.channel_v, self.channel_w
+        jv, fv, bv, uv = cv.inertia, cv.friction, cv.bias, cv.params.coulomb
+        jw, fw, bw, uw = cw.inertia, cw.friction, cw.bias, cw.params.coulomb
+        dx = dy = turned = 0.0
+        c, sn = math.cos(pose.h), math.sin(pose.h)
+        t, force, moment = sent[first]
+        for t_next, force_next, moment_next in chain(islice(sent, first + 1, None), ((now_s, 0.0, 0.0),)):
+            span = t_next - t
+            force -= fv * v + bv + (uv if v > 1e-3 else (-uv if v < -1e-3 else 0.0))
+            moment -= fw * w + bw + (uw if w > 1e-3 else (-uw if w < -1e-3 else 0.0))
+            v_next = v + force / jv * span
+            w_next = w + moment / jw * span
+            if t > moved:
+                ds, dh = 0.5 * (v + v_next) * span, 0.5 * (w + w_next) * span
+                half = 0.5 * dh
+                dx += ds * (c - sn * half)
+                dy += ds * (sn + c * half)
+                k = 1.0 - half * dh
+                c, sn = c * k - sn * dh, sn * k + c * dh
+                turned += dh
+            v, w = v_next, w_next
+            t, force, moment = t_next, force_next, moment_next
+        if dx == 0.0 and dy == 0.0 and turned == 0.0:
+            return pose, v, w
+        return Pose(pose.x + dx, pose.y + dy, wrap_angle(pose.h + turned)), v, w
 
     def _wheel_speeds(self) -> tuple[float, float]:
         if len(self._counts) < 2:

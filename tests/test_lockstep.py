@@ -76,11 +76,52 @@ def test_a_torque_delay_holds_each_torque_back_by_exactly_that_long():
         Lockstep(CFG, Pose(0.0, 0.0, 0.0), encoder_delay_s=math.inf)
 
 
+def test_a_loop_delayed_40_ms_arrives_as_an_undelayed_one_does():
+    # 40 ms from a wheel-speed sample to its torque, half each way (encoder stamps show their age).
+    # Fed back as measured (adaptive.delay_compensation = false), the yaw loop breaks into a saturated
+    # oscillation (±8 rad/s) and never arrives; carried over the delay by the torques sent since, the
+    # feedback meets the robot where it is by now: it arrives, on the ideal plant about when it
+    # does without any delay (2.39 s against 2.32 s after the command).
+    undelayed = Lockstep(CFG, Pose(-1.5, -0.5, 0.0), seed=2)
+    undelayed.schedule(0.5, SetPosition(0.5, 0.3, 1.57, seq=1))
+    t_undelayed = undelayed.run(6.0).events_of("arrived")[0].t_s
+    for physics in ("ideal", "mujoco"):
+        sim = Lockstep(CFG, Pose(-1.5, -0.5, 0.0), seed=2, physics=physics, torque_delay_s=0.02,
+                       encoder_delay_s=0.02)
+        sim.schedule(0.5, SetPosition(0.5, 0.3, 1.57, seq=1))
+        tr = sim.run(10.0)
+        assert [e.kind for e in tr.events] == ["accepted", "arrived"], (physics, tr.events)
+        if physics == "ideal":
+            assert tr.events_of("arrived")[0].t_s < t_undelayed + 0.5, tr.events
+        rest = tr["t"] > 8.0
+        assert np.abs(tr["w"][rest]).max() < 0.1, physics
+        assert np.hypot(tr["x"][rest] - 0.5, tr["y"][rest] - 0.3).max() < 0.005, physics
+
+
+def test_late_encoder_samples_end_the_path_on_target_so_the_robot_never_turns_back():
+    # Encoder samples reaching the controller 10 ms after they were taken: their travel is dead-reckoned
+    # at the time they were taken, where the vision frames (stamped at capture) meet it.  Stamped at
+    # their arrival, the estimate fused 2 m/s of motion 10 ms out of step with vision, the robot ended
+    # its path 6 mm short, and the terminal regulator swung it 2.3 rad round to face the goal and back.
+    # (The stamps matter with or without the delay compensation; on MuJoCo, uncompensated, the yaw
+    # loop itself still swings 0.67 rad after the path at this delay.)
+    for physics, compensations in (("ideal", (True, False)), ("mujoco", (True,))):
+        for compensation in compensations:
+            cfg = CFG.replace(adaptive={"delay_compensation": compensation})
+            sim = Lockstep(cfg, Pose(-1.5, -0.5, 0.0), seed=2, physics=physics, encoder_delay_s=0.01)
+            sim.schedule(0.5, SetPosition(0.5, 0.3, 1.57, seq=1))
+            tr = sim.run(6.0)
+            assert [e.kind for e in tr.events] == ["accepted", "arrived"], (physics, compensation, tr.events)
+            turned = np.flatnonzero(np.abs(tr["h"] - 1.57) < 0.05)[0]  # the path's final turn reached the heading
+            assert np.abs(tr["h"][turned:] - 1.57).max() < 0.1, (physics, compensation)
+
+
 def test_a_loop_delayed_past_its_design_is_slowed_and_still_comes_to_rest():
-    # 30 ms from a wheel-speed sample to its torque, half each way (encoder stamps show their age):
-    # with the configured gains always (adaptive.delay_design_s = 0, the default) the yaw loop
-    # oscillates at ±6.6-7.0 rad/s and never arrives; slowed by the measured delay, it arrives and rests.
-    scheduled = CFG.replace(adaptive={"delay_design_s": 0.02})
+    # 30 ms from a wheel-speed sample to its torque, half each way, fed back as measured
+    # (adaptive.delay_compensation = false): with the configured gains always (adaptive.delay_design_s
+    # = 0, the default) the yaw loop oscillates at ±6.6-7.0 rad/s and never arrives; slowed by the
+    # measured delay, it arrives and rests.
+    scheduled = CFG.replace(adaptive={"delay_design_s": 0.02, "delay_compensation": False})
     for physics in ("ideal", "mujoco"):
         sim = Lockstep(scheduled, Pose(-1.5, -0.5, 0.0), seed=2, physics=physics, torque_delay_s=0.015,
                        encoder_delay_s=0.015)

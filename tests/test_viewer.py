@@ -510,19 +510,24 @@ def test_click_on_the_field_sends_blue0_to_the_clicked_point(page, watch):
 
 @browser
 def test_halt_button_halts_a_moving_robot(page, watch):
-    # The trip is sent from outside the page, slowly (0.3 m/s over about 5 m): the page on a loaded machine can
-    # take seconds to act on a click, and a 2 m/s trip had ended before the halt reached the robot.
+    # The trip is sent from outside the page, slowly (0.15 m/s over about 5 m, half a minute): the page beside
+    # a running demo took over 17 s to act on a click (a 0.3 m/s trip had ended before the halt reached the robot).
     target = (3.5, -0.5)
     t0 = time.monotonic()
     watch.put(f"racbot/robot/{ROBOT}/cmd/setPosition",
-              wire.encode_set_position(*target, 0.0, seq=int(t0 * 1000) % 2**31, v_max=0.3))
-    watch.wait(lambda: any(abs(s["vel"][0]) > 0.2 for s in watch.truth_since(ROBOT, t0)), what="blue/0 moving")
+              wire.encode_set_position(*target, 0.0, seq=int(t0 * 1000) % 2**31, v_max=0.15))
+    watch.wait(lambda: any(abs(s["vel"][0]) > 0.1 for s in watch.truth_since(ROBOT, t0)), what="blue/0 moving")
+    pressed = time.monotonic()
     before = press(page, "halt robot")
     wait_answer(page, "blue/0 halt: accepted", after=before)
+    answered = time.monotonic()
     watch.wait(lambda: watch.states[ROBOT]["mode"] == "halted", what="blue/0 halted")
     watch.wait(lambda: abs(watch.truth[ROBOT]["vel"][0]) < 0.01, what="blue/0 still")
     pose = watch.truth[ROBOT]["pose"]
-    assert math.hypot(pose[0] - target[0], pose[1] - target[1]) > 0.3, pose  # stopped on the way, not at the end
+    # Stopped on the way, not at the end.
+    assert math.hypot(pose[0] - target[0], pose[1] - target[1]) > 0.3, \
+        (pose, f"moving {pressed - t0:.1f} s after the trip was sent; the page answered {answered - pressed:.1f} s "
+               "after the press")
     sync_api.expect(page.locator("code", has_text="halted").first).to_be_visible()  # the robot panel's mode
 
 
@@ -537,11 +542,19 @@ def test_a_rejected_go_shows_the_robots_reason(page, watch):
 
 @browser
 def test_drive_toggle_renews_set_velocity_until_switched_off(page, watch):
+    # Room ahead, whatever the tests before left: from (-2, -0.5) facing +x, 6.8 m to the edge (22 s at 0.3 m/s;
+    # the page beside a running demo can take seconds to answer, and the robot drives on meanwhile).
+    t0 = time.monotonic()
+    watch.put(f"racbot/robot/{ROBOT}/cmd/setPosition",
+              wire.encode_set_position(-2.0, -0.5, 0.0, seq=int(t0 * 1000) % 2**31))
+    watch.wait(lambda: watch.at_rest_at(ROBOT, -2.0, -0.5) and watch.states[ROBOT]["arrived"], ARRIVAL_S,
+               "blue/0 at rest at (-2, -0.5)")
     page.get_by_label("speed (m/s)", exact=True).fill("0.3")
     before = answer(page)
+    checked = time.monotonic()
     page.get_by_label("drive", exact=True).check()
     wait_answer(page, "blue/0 setVelocity(0.3 m/s, 0 rad) renewed: accepted", after=before)
-    watch.wait(lambda: watch.truth[ROBOT]["vel"][0] > 0.2, what="blue/0 driving")
+    watch.wait(lambda: any(s["vel"][0] > 0.2 for s in watch.truth_since(ROBOT, checked)), what="blue/0 driving")
     # 0.45 m at 0.3 m/s takes 1.5 s, longer than the drive's ttl (1 s): only renewals keep it going.
     x0 = watch.truth[ROBOT]["pose"][0]
     watch.wait(lambda: watch.truth[ROBOT]["pose"][0] > x0 + 0.45, what="0.45 m driven")
