@@ -353,6 +353,8 @@ def test_the_field_applies_a_torque_for_its_hold_then_coasts_then_brakes():
     node = FieldNode(NetConfig(listen=(f"tcp/127.0.0.1:{free_port()}",), connect=(), mode="router",
                                prefix="holdtest"), [B0], camera_params=EXACT, seed=1)
     try:
+        node._apply_torques(10.0)  # no torque has ever come: held still, and that is no watchdog trip
+        assert B0 in node.sim.braking and node.stats().watchdog_trips == 0
         # Arrived at t = 50 s, to hold 20 ms, stamped 1234.5 by the robot.
         node._torques[B0] = (0.1, 0.1, 50.0, False, 0.02, None, False, 1234.5)
         node._apply_torques(50.01)
@@ -363,6 +365,7 @@ def test_the_field_applies_a_torque_for_its_hold_then_coasts_then_brakes():
         assert node._driving[B0] is None
         node._apply_torques(50.0 + node._torque_timeout_s + 0.01)
         assert B0 in node.sim.braking  # no torque for the watchdog's timeout: braked
+        assert node.stats().watchdog_trips == 1
         node._torques[B0] = (0.1, 0.1, 60.0, False, math.inf, None, False, 1240.0)  # no hold: until replaced
         node._apply_torques(60.2)
         assert node.sim.torques[B0] == (0.1, 0.1) and B0 not in node.sim.braking

@@ -270,5 +270,12 @@ def test_a_killed_robot_process_is_braked_by_the_field():
     finally:
         lone.close()
     assert any("blue/5 sent no torque" in line for line in lone.field.lines), lone.field.lines[-5:]
-    # Held still before its first torque is no trip: nothing "resumed" at start-up.
-    assert not any("resumed" in line for line in lone.field.lines), lone.field.lines
+    # Torques "resume" only after a trip (a robot process starved past the watchdog on a loaded machine
+    # trips it and resumes; held still before its first torque is no trip: test_field checks that).
+    tripped = False
+    for line in lone.field.lines:
+        if "blue/5 sent no torque" in line:
+            tripped = True
+        elif "blue/5 torques resumed" in line:
+            assert tripped, lone.field.lines
+            tripped = False
