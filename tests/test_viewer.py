@@ -113,6 +113,9 @@ def page(viewer, tmp_path_factory):
         try:
             pg = context.pages[0] if context.pages else context.new_page()
             pg.set_default_timeout(PAGE_TIMEOUT_MS)
+            # Assertions too (Playwright's default is 5 s): a fresh page on a busy machine took longer
+            # than that to list the robots (CI, test_page_loads_and_lists_both_robots).
+            sync_api.expect.set_options(timeout=PAGE_TIMEOUT_MS)
             pg.goto(viewer.url)
             yield pg
         finally:
