@@ -11,10 +11,14 @@ to a period, then goes back to its schedule.
 Statistics (``LoopStats``): lateness of each scheduled tick after its
 deadline (p50, p99, max over a sliding window, in seconds), the tick's own
 duration, overruns and early ticks.
+
+:func:`run_ahead` lowers the process's niceness so a loaded machine's other
+work waits for the loop (``racbot robot`` and ``racbot field``, ``--nice``).
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import select
 import threading
@@ -158,3 +162,42 @@ def bare_sleep_lateness(rate_hz: float, seconds: float) -> list[float]:
             time.sleep(remaining)
         out.append(time.monotonic() - deadline)
     return out
+
+
+# A control process asks for this niceness (-20 most favoured, 0 ordinary, 19 least): on a
+# loaded machine a browser, a build or the test suite then waits for the loop, not the loop
+# for them.  CFS weighs a thread at -10 about nine times one at 0, so it gets the CPU it
+# needs (a robot takes 0.1-0.3 of a core) without ever taking it all away from the others.
+CONTROL_NICENESS = -10
+
+
+def add_nice_arg(p: argparse.ArgumentParser, what: str) -> None:
+    """The ``--nice`` option of a process that must not wait for others (``what`` runs in it)."""
+    p.add_argument("--nice", type=int, default=CONTROL_NICENESS, metavar="N",
+                   help=f"run {what} at this niceness, ahead of ordinary work, when allowed (root or "
+                        f"CAP_SYS_NICE; default {CONTROL_NICENESS}; 0 keeps the ordinary priority)")
+
+
+def run_ahead(niceness: int = CONTROL_NICENESS) -> str:
+    """Lower every thread of this process to ``niceness``; a phrase saying what it runs at.
+
+    On Linux niceness is each thread's own and a new thread inherits its creator's: called
+    before the Zenoh session opens, the network threads run ahead too.  Lowering it needs
+    the right to (root, CAP_SYS_NICE or an RLIMIT_NICE allowance): without it the process
+    keeps its niceness and the phrase says why.  Never raises the niceness it has.
+    """
+    current = os.getpriority(os.PRIO_PROCESS, 0)
+    if niceness >= current:
+        return f"niceness {current}"
+    try:
+        tasks = [int(tid) for tid in os.listdir("/proc/self/task")]
+    except OSError:  # no /proc: the calling thread only
+        tasks = [0]
+    for tid in tasks:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, niceness)
+        except PermissionError:
+            return f"niceness {current} (not permitted to lower it to {niceness}: needs root or CAP_SYS_NICE)"
+        except ProcessLookupError:  # a thread that ended meanwhile
+            pass
+    return f"niceness {niceness}"

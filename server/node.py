@@ -63,7 +63,7 @@ from racbot.server.config import ConfigError, ControllerConfig, default_config, 
 from racbot.server.controller import COMMAND_NAMES, Controller, ControllerEvent, Mode, Snapshot, TickResult
 from racbot.server.drive import Drive
 from racbot.server.field_drive import FieldDrive
-from racbot.server.loop import RealTimeLoop
+from racbot.server.loop import RealTimeLoop, add_nice_arg, run_ahead
 from racbot.server.timebase import RemoteClock
 
 _INBOX = 256          # setPosition/setVelocity (and unknown commands) taken per tick, the newest; older ones dropped
@@ -685,6 +685,7 @@ def add_robot_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--drive-timeout", type=float, default=DRIVE_TIMEOUT_S, metavar="S",
                    help=f"fault (wheels braked) when the drive sends no encoder data for this long (default {DRIVE_TIMEOUT_S})")
+    add_nice_arg(p, "the control loop")
     add_net_args(p)
 
 
@@ -720,6 +721,7 @@ def main(args: argparse.Namespace) -> int:
     # Zenoh callbacks run on other threads: let the control loop take the GIL back
     # within 0.5 ms instead of Python's default 5 ms.
     sys.setswitchinterval(0.0005)
+    niceness = run_ahead(args.nice)  # before the session's threads start: they inherit it
     names = [f"{args.team}/{rid}" for rid in ids]
     host = None
     try:
@@ -751,7 +753,7 @@ def main(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, request_stop)
     for name in names:
-        print(f"robot {name}: {config.control_rate_hz:.0f} Hz, drive {args.drive}, prefix {net.prefix}"
+        print(f"robot {name}: {config.control_rate_hz:.0f} Hz, drive {args.drive}, prefix {net.prefix}, {niceness}"
               + (f", one process with {len(names) - 1} other robot{'s' if len(names) > 2 else ''}"
                  if len(names) > 1 else ""), file=sys.stderr, flush=True)
     try:

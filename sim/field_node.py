@@ -38,6 +38,7 @@ from racbot.wire import codec as wire
 from racbot.wire.net import NetConfig, add_net_args, net_from_args, open_session, stream_publisher
 from racbot.server.config import RobotParams, default_config
 from racbot.server.geometry import Pose
+from racbot.server.loop import add_nice_arg, run_ahead
 from racbot.sim.camera import CameraParams
 from racbot.sim.contact import BallParams, field_mjcf
 from racbot.sim.field import PHYSICS, FieldSim, RobotKey
@@ -317,6 +318,7 @@ def add_field_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", metavar="FILE.xml",
                    help="with --physics mujoco: simulate this MJCF model (e.g. one written by --write-model "
                         "and edited) instead of the one built from the robot config")
+    add_nice_arg(p, "the physics and the camera")
     add_net_args(p, listen_default=True)
 
 
@@ -337,6 +339,7 @@ def main(args: argparse.Namespace) -> int:
             except OSError as exc:
                 raise ValueError(f"cannot read {args.model}: {exc.strerror}") from None
         net = net_from_args(args, listen_default=True)
+        niceness = run_ahead(args.nice)  # before the session's threads start: they inherit it
         node = FieldNode(net, robots, seed=args.seed, vision_rate_hz=args.vision_rate,
                          vision_latency_s=args.vision_latency, vision_noise_m=args.vision_noise,
                          torque_timeout_s=args.torque_timeout, physics=args.physics, mjcf=mjcf,
@@ -355,7 +358,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         where = (f"listening on {', '.join(net.listen)}" if net.listen else f"connecting to {', '.join(net.connect)}")
         count = f"{len(robots)} robot" + ("" if len(robots) == 1 else "s")
-        print(f"field: {count}, {where}, prefix {net.prefix}", file=sys.stderr, flush=True)
+        print(f"field: {count}, {where}, prefix {net.prefix}, {niceness}", file=sys.stderr, flush=True)
         node.run(stop)
     finally:
         for sig, handler in previous.items():

@@ -1,8 +1,12 @@
 """The real-time loop: rate, early wake-ups, overruns (counts, not timings)."""
 
+import os
 import threading
 import time
 
+import pytest
+
+import racbot.server.loop as loop_module
 from racbot.server.loop import RealTimeLoop, Waker
 
 
@@ -83,3 +87,19 @@ def test_an_overrun_is_counted_and_the_schedule_restarts_without_a_burst():
     # ... and after it the schedule starts again from the late tick: one period apart,
     # not the ten missed ticks squeezed in back to back to catch up.
     assert all(abs(g - period) < 1e-9 for g in gaps[5:]), gaps[5:]
+
+
+def test_run_ahead_without_the_right_keeps_the_niceness_and_says_why(monkeypatch):
+    def refuse(which, who, prio):
+        raise PermissionError(1, "Operation not permitted")
+    monkeypatch.setattr(loop_module.os, "setpriority", refuse)
+    current = os.getpriority(os.PRIO_PROCESS, 0)
+    said = loop_module.run_ahead(current - 5)
+    assert said.startswith(f"niceness {current} (not permitted")
+    assert os.getpriority(os.PRIO_PROCESS, 0) == current
+
+
+def test_run_ahead_never_raises_the_niceness_it_has(monkeypatch):
+    monkeypatch.setattr(loop_module.os, "setpriority", lambda *a: pytest.fail("niceness changed"))
+    current = os.getpriority(os.PRIO_PROCESS, 0)
+    assert loop_module.run_ahead(current + 5) == f"niceness {current}"

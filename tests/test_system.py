@@ -10,6 +10,7 @@ Positions are checked in the field's ground truth (``sim/<team>/<id>/truth``).
 from __future__ import annotations
 
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -18,8 +19,10 @@ import time
 import msgpack
 import pytest
 
-from harness import Network, Watch
+from harness import Network, Process, Watch
 from racbot.client import Field
+from racbot.server.loop import CONTROL_NICENESS
+from racbot.wire.net import free_port
 
 ROBOTS = [("blue", 0), ("blue", 1), ("yellow", 0)]
 
@@ -50,6 +53,43 @@ def _still(watch: Watch, robot: str) -> None:
     watch.put(f"racbot/robot/{robot}/cmd/halt", msgpack.packb({"seq": seq}))
     watch.event(robot, "accepted", seq, since=start)
     watch.wait(lambda: watch.states[robot]["mode"] == "halted", what=f"{robot} halted")
+
+
+def _niceness_of_every_thread(pid: int) -> set[int]:
+    """The niceness of each thread of ``pid`` (field 19 of /proc/PID/task/TID/stat)."""
+    nices = set()
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            with open(f"/proc/{pid}/task/{tid}/stat") as f:
+                nices.add(int(f.read().rsplit(")", 1)[1].split()[16]))
+        except (FileNotFoundError, ProcessLookupError):  # a thread that ended meanwhile
+            pass
+    return nices
+
+
+def test_field_and_robots_run_ahead_of_ordinary_work_network_threads_included(net):
+    """A loaded machine's browser or build waits for the control loop, not the loop for them."""
+    ours = os.getpriority(os.PRIO_PROCESS, 0)
+    allowed = os.geteuid() == 0
+    for proc in [net.field, *net.robots.values()]:
+        threads = _niceness_of_every_thread(proc.proc.pid)
+        started = next(line for line in proc.lines if "prefix" in line)
+        if allowed:
+            assert threads == {CONTROL_NICENESS}, (proc.args[0], threads)
+            assert f"niceness {CONTROL_NICENESS}" in started
+        else:  # not permitted: it keeps the niceness it was started with and says why
+            assert threads == {ours}, (proc.args[0], threads)
+            assert "not permitted" in started
+
+
+def test_nice_0_keeps_the_ordinary_priority():
+    field = Process(["field", "--robots", "blue:0", "--listen", f"tcp/127.0.0.1:{free_port()}", "--nice", "0"],
+                    ready="listening on")
+    try:
+        field.wait_ready()
+        assert _niceness_of_every_thread(field.proc.pid) == {os.getpriority(os.PRIO_PROCESS, 0)}
+    finally:
+        field.stop()
 
 
 def test_every_robot_is_alive_and_listed(net, watch):
