@@ -14,6 +14,12 @@ every 2 s (to and fro in its own lane) and measures, in that window:
 - the floor, in the same window: a bare ``time.sleep`` loop at 500 Hz in a
   subprocess (fraction of its ticks more than one period late, and its p99).
 
+``--nice -10,0`` runs each fleet at each niceness (``racbot robot/field
+--nice``; the bench and the floor keep theirs), and ``--busy N`` adds N busy
+loops (``while True: pass`` subprocesses, ordinary priority, in the fleet's
+own session and so its scheduling group) through the window: what a browser
+or a build beside the robots does to them.
+
 Prints one table; ``--json`` also writes the figures as one JSON object.
 """
 
@@ -34,6 +40,7 @@ from _probe import PREFIX, Fleet, Probe, log, percentile
 
 RATE_HZ = 500.0
 _CLK = os.sysconf("SC_CLK_TCK")
+_BUSY = "while True: pass"
 _FLOOR = """
 import sys, time
 from racbot.server.loop import bare_sleep_lateness
@@ -74,16 +81,18 @@ def workload(probe: Probe, names: Sequence[str], stop: threading.Event) -> int:
     return sent
 
 
-def measure(n: int, per_team: bool, seconds: float) -> dict:
+def measure(n: int, per_team: bool, seconds: float, nice: int | None = None, busy: int = 0) -> dict:
     robots = fleet_of(n)
     names = [f"{t}/{i}" for t, i in robots]
     layout = "a process a team" if per_team else "a process a robot"
-    log("scale", f"{n} robots, {layout}: starting")
-    fleet = Fleet(robots, per_team=per_team)
+    log("scale", f"{n} robots, {layout}, niceness {'default' if nice is None else nice}, {busy} busy loops: starting")
+    fleet = Fleet(robots, per_team=per_team, extra_args=[] if nice is None else ["--nice", str(nice)])
     probe = None
+    hogs: list[subprocess.Popen] = []
     try:
         probe = Probe(fleet.endpoint, names)
         probe.wait_ready(120.0)
+        hogs = [subprocess.Popen([sys.executable, "-c", _BUSY]) for _ in range(busy)]
         procs = sorted(set(fleet.robots.values()), key=id)
         stop = threading.Event()
         load = threading.Thread(target=workload, args=(probe, names, stop), daemon=True)
@@ -104,6 +113,9 @@ def measure(n: int, per_team: bool, seconds: float) -> dict:
         load.join(5.0)
         died = [p.args for p in [*procs, fleet.field] if p.proc.poll() is not None]
     finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
         if probe is not None:
             probe.close()
         fleet.close()
@@ -120,6 +132,7 @@ def measure(n: int, per_team: bool, seconds: float) -> dict:
     robot_cpu = sum(cpu1[p.proc.pid] - cpu0[p.proc.pid] for p in procs) / window
     return {
         "robots": n, "layout": layout, "processes": len(procs), "window_s": window,
+        "nice": "default" if nice is None else nice, "busy": busy,
         "robot_cores": robot_cpu, "field_cores": (cpu1[fleet.field.proc.pid] - cpu0[fleet.field.proc.pid]) / window,
         "ticks_done_worst": min(done), "ticks_done_median": percentile(done, 50),
         "overrun_median": percentile(overrun, 50), "overrun_worst": max(overrun),
@@ -130,36 +143,50 @@ def measure(n: int, per_team: bool, seconds: float) -> dict:
 
 
 def print_table(rows: Sequence[dict], out=sys.stdout) -> None:
-    print(f"{'robots':>6}  {'layout':<18} {'procs':>5}  {'robot cores':>11}  {'field cores':>11}  "
+    print(f"{'robots':>6}  {'layout':<18} {'procs':>5}  {'nice':>7}  {'busy':>4}  {'robot cores':>11}  {'field cores':>11}  "
           f"{'ticks done worst/median':>23}  {'overruns median/worst':>21}  {'late p99 median':>15}  "
           f"{'floor late>1T / p99':>19}", file=out)
     for r in rows:
-        print(f"{r['robots']:>6}  {r['layout']:<18} {r['processes']:>5}  {r['robot_cores']:>11.2f}  "
+        print(f"{r['robots']:>6}  {r['layout']:<18} {r['processes']:>5}  {r['nice']:>7}  {r['busy']:>4}  {r['robot_cores']:>11.2f}  "
               f"{r['field_cores']:>11.2f}  {100 * r['ticks_done_worst']:>10.0f} % / {100 * r['ticks_done_median']:>4.0f} %  "
               f"{100 * r['overrun_median']:>8.1f} % / {100 * r['overrun_worst']:>5.1f} %  "
               f"{1000 * r['lateness_p99_median_s']:>12.2f} ms  "
               f"{100 * r['floor_late_fraction']:>6.2f} % / {1000 * r['floor_p99_s']:.2f} ms", file=out)
         if r["died"]:
             print(f"        died: {r['died']}", file=out)
-    by = {(r["robots"], r["layout"]): r for r in rows}
-    for n in sorted({r["robots"] for r in rows}):
-        a, b = by.get((n, "a process a robot")), by.get((n, "a process a team"))
-        if a and b:
-            print(f"{n} robots: a process a team uses {b['robot_cores'] / a['robot_cores']:.2f}x the robot CPU "
-                  f"of a process a robot", file=out)
+    by = {(r["robots"], r["layout"], r["nice"], r["busy"]): r for r in rows}
+    for n, layout, nice, busy in by:
+        if layout == "a process a team" and (a := by.get((n, "a process a robot", nice, busy))):
+            b = by[n, layout, nice, busy]
+            print(f"{n} robots, niceness {nice}, {busy} busy: a process a team uses "
+                  f"{b['robot_cores'] / a['robot_cores']:.2f}x the robot CPU of a process a robot", file=out)
+        if nice == 0 and (a := next((r for k, r in by.items() if k[:2] == (n, layout) and k[3] == busy
+                                     and k[2] not in (0, "default")), None)):
+            b = by[n, layout, nice, busy]
+            print(f"{n} robots, {layout}, {busy} busy: at niceness {a['nice']} the lateness p99 is "
+                  f"{a['lateness_p99_median_s'] / b['lateness_p99_median_s']:.2f}x and the scheduled ticks done "
+                  f"{a['ticks_done_median'] / b['ticks_done_median']:.2f}x those at niceness 0", file=out)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", default="6,12", help="fleet sizes, comma-separated (default 6,12)")
     p.add_argument("--seconds", type=float, default=20.0, help="measured window per run (default 20)")
+    p.add_argument("--layouts", default="robot,team", help="robot (a process a robot), team (a process a team) "
+                                                            "or both (default robot,team)")
+    p.add_argument("--nice", default=None, help="niceness of the field and robots, comma-separated, "
+                                                "e.g. -10,0 (default: theirs)")
+    p.add_argument("--busy", type=int, default=0, help="busy loops beside the fleet through the window (default 0)")
     p.add_argument("--json", metavar="FILE", help="also write the figures here")
     args = p.parse_args(argv)
+    nices = [None] if args.nice is None else [int(x) for x in args.nice.split(",")]
+    layouts = [{"robot": False, "team": True}[x.strip()] for x in args.layouts.split(",")]
     rows = []
     for n in (int(x) for x in args.robots.split(",")):
-        for per_team in (False, True):
-            rows.append(measure(n, per_team, args.seconds))
-            print_table(rows[-1:], out=sys.stderr)
+        for per_team in layouts:
+            for nice in nices:
+                rows.append(measure(n, per_team, args.seconds, nice, args.busy))
+                print_table(rows[-1:], out=sys.stderr)
     print_table(rows)
     if args.json:
         with open(args.json, "w") as f:
