@@ -40,20 +40,35 @@ import dataclasses
 import random
 import threading
 import time
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import zenoh
 
 from racbot.wire import codec as wire
 from racbot.wire.net import DEFAULT_ENDPOINT, NetConfig, command_publisher, open_session
 from racbot.client.robot import Robot
-from racbot.client.values import ConfigRefused, Outcome, RobotRef, check_timeout, log
+from racbot.client.values import ConfigRefused, Outcome, RobotRef, check_timeout, log, safe_call
 
-__all__ = ["ConfigRefused", "Field", "Outcome", "Robot", "RobotRef", "Team"]
+__all__ = ["ConfigRefused", "Field", "Outcome", "Robot", "RobotRef", "Team", "World"]
 
 ANSWER_TIMEOUT_S = 2.0
 LIVELINESS_TIMEOUT_S = 1.0
 _SEQ_MODULUS = 2 ** 31
+
+
+class World(NamedTuple):
+    """What a strategy sees at one moment (:meth:`Field.world`).
+
+    ``robots``: every robot's latest state (both teams); ``ball``: the
+    likeliest ball of the latest vision frame that saw one, ``ball_t`` its
+    capture time (UNIX s); ``game``: the referee's latest state (None: no
+    referee heard).
+    """
+
+    robots: dict[RobotRef, wire.State]
+    ball: tuple[float, float] | None
+    ball_t: float | None
+    game: wire.GameState | None
 
 
 class Field:
@@ -83,6 +98,12 @@ class Field:
         self._robots: dict[RobotRef, Robot] = {}
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscribers: list[Any] = []
+        self._game: wire.GameState | None = None
+        self._game_sub: Any = None
+        self._game_callbacks: list[Callable[[wire.GameState], None]] = []
+        self._world_subs: list[Any] = []
+        self._states: dict[RobotRef, wire.State] = {}
+        self._ball: tuple[float, float, float] | None = None
         self._closed = False
         try:
             self._session = open_session(net)
@@ -100,6 +121,11 @@ class Field:
 
     def __repr__(self) -> str:
         return f"Field(connect={list(self.net.connect)}, prefix={self.net.prefix!r})"
+
+    @property
+    def session(self) -> zenoh.Session:
+        """The Zenoh session, for what this library does not wrap (the referee declares its keys on it)."""
+        return self._session
 
     @property
     def closed(self) -> bool:
@@ -172,6 +198,102 @@ class Field:
             return pub.matching_status.matching or matched.wait(max(0.0, deadline - time.monotonic()))
         finally:
             listener.undeclare()
+
+    # --- the referee -------------------------------------------------------------------
+
+    def _watch_game(self) -> None:
+        with self._lock:
+            if self._game_sub is not None or self._closed:
+                return
+
+            def on_sample(sample: zenoh.Sample) -> None:
+                try:
+                    state = wire.GameState.decode(sample.payload.to_bytes())
+                except wire.DecodeError as exc:
+                    log.warning("undecodable game state: %s", exc)
+                    return
+                self._game = state
+                for callback in list(self._game_callbacks):
+                    safe_call(callback, state)
+
+            self._game_sub = self._session.declare_subscriber(self.keys.referee(), on_sample)
+            self._subscribers.append(self._game_sub)
+
+    def game(self, timeout: float = 0.0) -> wire.GameState | None:
+        """The referee's latest game state, or None when none was heard (waits up to ``timeout`` s for one)."""
+        self._check_open()
+        self._watch_game()
+        deadline = time.monotonic() + max(0.0, timeout)
+        while self._game is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        return self._game
+
+    def on_game(self, callback: Callable[[wire.GameState], None]) -> None:
+        """Call ``callback(state)`` for every game state the referee publishes (on a Zenoh thread)."""
+        self._check_open()
+        self._game_callbacks.append(callback)
+        self._watch_game()
+
+    def referee(self, command: str, placement: tuple[float, float] | None = None,
+                timeout: float = ANSWER_TIMEOUT_S) -> Outcome:
+        """Give the referee ``command`` (``wire.REFEREE_COMMANDS``; a placement [x, y] with BALL_PLACEMENT_*).
+
+        ``Outcome.accepted`` is the referee's ``ok``, ``reason`` its words.
+        """
+        self._check_open()
+        payload = wire.encode_referee_command(command, placement)
+        for reply in self._session.get(self.keys.referee_command(), payload=payload,
+                                       timeout=check_timeout("timeout", timeout)):
+            if reply.ok is None:
+                continue
+            try:
+                ok, reason, _counter, _command = wire.decode_referee_reply(reply.ok.payload.to_bytes())
+            except wire.DecodeError as exc:
+                log.warning("undecodable referee reply: %s", exc)
+                continue
+            return Outcome(ok, reason, None)
+        return Outcome(False, f"no referee answered within {timeout:.1f} s (is racbot referee running?)", None)
+
+    # --- the world at a glance -----------------------------------------------------------
+
+    def _watch_world(self) -> None:
+        with self._lock:
+            if self._world_subs or self._closed:
+                return
+
+            def on_state(sample: zenoh.Sample) -> None:
+                try:
+                    state = wire.State.decode(sample.payload.to_bytes())
+                except wire.DecodeError as exc:
+                    log.warning("undecodable state on %s: %s", sample.key_expr, exc)
+                    return
+                self._states[RobotRef(state.team, state.id)] = state
+
+            def on_vision(sample: zenoh.Sample) -> None:
+                try:
+                    frame = wire.VisionFrame.decode(sample.payload.to_bytes())
+                except wire.DecodeError as exc:
+                    log.warning("undecodable vision frame: %s", exc)
+                    return
+                if frame.balls:
+                    best = max(frame.balls, key=lambda b: b.conf)
+                    self._ball = (best.x, best.y, frame.t_capture)
+
+            self._world_subs = [self._session.declare_subscriber(self.keys.all_states(), on_state),
+                                self._session.declare_subscriber(self.keys.vision("*"), on_vision)]
+            self._subscribers.extend(self._world_subs)
+        self._watch_game()
+
+    def world(self) -> World:
+        """Every robot's latest state, the ball and the game state, in one call (cheap: call it every frame).
+
+        The first call subscribes; what arrives from then on is in later calls.
+        """
+        self._check_open()
+        self._watch_world()
+        ball = self._ball
+        return World(dict(self._states), None if ball is None else (ball[0], ball[1]),
+                     None if ball is None else ball[2], self._game)
 
     # --- robots ---------------------------------------------------------------------
 

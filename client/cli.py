@@ -73,6 +73,21 @@ def _demo(args: argparse.Namespace) -> int:
     return demo_main(args)
 
 
+def _referee(args: argparse.Namespace) -> int:
+    from racbot.client.referee import main as referee_main
+    return referee_main(args)
+
+
+def _strategy(args: argparse.Namespace) -> int:
+    from racbot.client.strategy import main as strategy_main
+    return strategy_main(args)
+
+
+def _scrimmage(args: argparse.Namespace) -> int:
+    from racbot.client.scrimmage import main as scrimmage_main
+    return scrimmage_main(args)
+
+
 def _router(args: argparse.Namespace) -> int:
     import signal
     import threading
@@ -119,6 +134,17 @@ _EXAMPLES = {
   racbot demo --robots blue:0-2,yellow:0-2 --port 8090""",
     "router": """examples:
   racbot router --listen tcp/0.0.0.0:7447        a router other machines can reach (you choose to expose it)""",
+    "referee": """examples:
+  racbot referee                                 start a game on tcp/127.0.0.1:7447: kickoff, goals, 600 s of play
+  racbot referee --manual --duration 120         wait for a person's command: racbot send referee FORCE_START
+  racbot send referee HALT                       every robot brakes and stays still until the next command""",
+    "strategy": """examples:
+  racbot strategy examples/strategy_team.py --team blue      one team's strategy on tcp/127.0.0.1:7447
+  racbot strategy my_team.play --team yellow --connect tcp/192.168.1.5:7447""",
+    "scrimmage": """examples:
+  racbot scrimmage                               6 v 6, the example strategies, 120 s, then the summary
+  racbot scrimmage --blue 2 --yellow 2 --duration 60 --view --json
+  racbot scrimmage --strategy-blue my_team.py --strategy-yellow examples/strategy_trivial.py""",
     "scenario": """examples:
   racbot scenario                                the list
   racbot scenario fig3b-velocity --plot fig3b.png --json""",
@@ -129,6 +155,9 @@ def build_parser() -> argparse.ArgumentParser:
     from racbot.wire.net import add_net_args
     from racbot.server.node import add_robot_args
     from racbot.client.demo import add_demo_args
+    from racbot.client.referee import add_referee_args
+    from racbot.client.scrimmage import add_scrimmage_args
+    from racbot.client.strategy import add_strategy_args
     from racbot.client.send import add_send_args
     from racbot.client.viewer import add_view_args
     from racbot.sim.field_node import add_field_args
@@ -154,6 +183,18 @@ def build_parser() -> argparse.ArgumentParser:
                         epilog=_EXAMPLES["demo"], formatter_class=argparse.RawDescriptionHelpFormatter)
     add_demo_args(dm)
     dm.set_defaults(func=_demo)
+    rf = sub.add_parser("referee", help="run the game: its state for robots and strategies, goals, kickoffs",
+                        epilog=_EXAMPLES["referee"], formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_referee_args(rf)
+    rf.set_defaults(func=_referee)
+    sg = sub.add_parser("strategy", help="run a team's strategy module (play(field, team, stop)) against a field",
+                        epilog=_EXAMPLES["strategy"], formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_strategy_args(sg)
+    sg.set_defaults(func=_strategy)
+    sm = sub.add_parser("scrimmage", help="two teams, a ball and a referee on one simulated field, then a summary",
+                        epilog=_EXAMPLES["scrimmage"], formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_scrimmage_args(sm)
+    sm.set_defaults(func=_scrimmage)
     rt = sub.add_parser("router", help="run a Zenoh router for deployments across machines",
                         epilog=_EXAMPLES["router"], formatter_class=argparse.RawDescriptionHelpFormatter)
     add_net_args(rt, listen_default=True)

@@ -349,6 +349,41 @@ class Robot:
             self._stop_renewal("not accepted", join=False, only=renewal)
         return outcome
 
+    # --- streaming: one command a frame, no waiting ----------------------------------------
+
+    def _stream(self, name: str, payload_of: Callable[[int], bytes]) -> int:
+        self.field._check_open()
+        if name not in _ACTUATORS:  # a kick leaves the motion (and its renewal) running
+            self._stop_renewal(f"streamed {name}", join=False)
+        seq = self.field.next_seq()
+        self.field._put(self.field.keys.command(self.ref.team, self.ref.id, name), payload_of(seq), time.monotonic())
+        return seq
+
+    def send_velocity(self, v: float, angle: float, *, ttl: float = wire.DEFAULT_TTL_S) -> int:
+        """Send a setVelocity without waiting for the answer; returns its seq (the answer comes to :meth:`on_event`).
+
+        For a strategy that sends every vision frame: each send replaces the
+        robot's running command; stop sending and it brakes after ``ttl``.
+        """
+        check_finite(v=v, angle=angle)
+        check_timeout("ttl", ttl)
+        if ttl > wire.MAX_TTL_S:
+            raise ValueError(f"ttl must be at most {wire.MAX_TTL_S} s, got {ttl!r}")
+        return self._stream("setVelocity", lambda seq: wire.encode_set_velocity(v, angle, seq=seq, ttl=ttl))
+
+    def send_position(self, x: float, y: float, h: float | None = None, *, v_max: float | None = None) -> int:
+        """Send a setPosition without waiting for the answer; returns its seq (see :meth:`send_velocity`)."""
+        check_finite(x=x, y=y, h=h, v_max=v_max)
+        if v_max is not None and v_max <= 0:
+            raise ValueError(f"v_max must be > 0 m/s, got {v_max!r}")
+        return self._stream("setPosition", lambda seq: wire.encode_set_position(x, y, h, seq=seq, v_max=v_max))
+
+    def send_kick(self, speed: float, *, ttl: float = wire.DEFAULT_KICK_TTL_S) -> int:
+        """Arm the kicker without waiting for the answer; returns its seq (see :meth:`kick`)."""
+        check_finite(speed=speed)
+        check_timeout("ttl", ttl)
+        return self._stream("kick", lambda seq: wire.encode_kick(speed, seq=seq, ttl=ttl))
+
     @property
     def renewing(self) -> bool:
         """Whether a velocity renewal is running for this robot."""

@@ -31,6 +31,8 @@ followed by an ACTION, or one of the field-wide actions `list` and `halt`:
   racbot send list                                   robots alive, one per line
   racbot send wait [TEAM/ID ...] [--timeout S]       until the field answers and each robot is localized
   racbot send halt --team blue | --all               halt a team or every robot
+  racbot send referee COMMAND [--at X Y]             the referee's command (HALT, STOP, FORCE_START, ...)
+  racbot send referee state                          the referee's game state, as JSON
   racbot send blue/0 set-position X Y [H] [--v-max V] [--wait] [--timeout S]
   racbot send blue/0 set-velocity V ANGLE [--for S] [--ttl S]
   racbot send blue/0 halt
@@ -103,6 +105,17 @@ def add_send_args(subparsers: Any) -> argparse.ArgumentParser:
     which.add_argument("--team", choices=wire.TEAMS, help="halt this team's robots")
     which.add_argument("--all", action="store_true", help="halt every robot on the field")
     halt.set_defaults(func=send, send_action="group-halt")
+
+    ref = targets.add_parser("referee", parents=anywhere, help="give the referee a command, or print its game state",
+                             description="Give the referee (racbot referee) a command, the SSL game "
+                                         "controller's names: " + ", ".join(wire.REFEREE_COMMANDS)
+                                         + "; or 'state': print the game state as JSON.  "
+                                         "e.g. racbot send referee HALT; racbot send referee BALL_PLACEMENT_BLUE --at 1 0")
+    ref.add_argument("command", choices=wire.REFEREE_COMMANDS + ("state",), metavar="COMMAND",
+                     help="a referee command, or 'state'")
+    ref.add_argument("--at", type=_finite, nargs=2, metavar=("X", "Y"), help="BALL_PLACEMENT_*: where [m]")
+    ref.add_argument("--timeout", type=_seconds, default=2.0, metavar="S", help="give up after S seconds (default 2)")
+    ref.set_defaults(func=send, send_action="referee")
 
     # One parser answers to every robot name; it is left out of the help's list of choices.
     robot = targets.add_parser(ROBOT_NAMES[0], aliases=list(ROBOT_NAMES[1:]), prog=f"{parser.prog} TEAM/ID",
@@ -247,6 +260,18 @@ def _list(field: Field, args: argparse.Namespace) -> int:
     if not refs:
         print("no robot alive", file=sys.stderr)
     return EXIT_OK if refs else EXIT_FAILED
+
+
+def _referee(field: Field, args: argparse.Namespace) -> int:
+    if args.command == "state":
+        state = field.game(timeout=args.timeout)
+        if state is None:
+            print(f"no game state within {args.timeout:g} s (is racbot referee running?)", file=sys.stderr)
+            return EXIT_FAILED
+        print(json.dumps(wire.unpack(state.encode(), wire.MAX_COMMAND_BYTES)))  # as on the wire
+        return EXIT_OK
+    placement = tuple(args.at) if args.at is not None else None
+    return _print_outcome(field.referee(args.command, placement, timeout=args.timeout))  # type: ignore[arg-type]
 
 
 def _group_halt(field: Field, args: argparse.Namespace) -> int:
@@ -395,6 +420,7 @@ def _config(field: Field, args: argparse.Namespace) -> int:
 
 _HANDLERS: dict[str, Callable[[Field, argparse.Namespace], int]] = {
     "list": _list,
+    "referee": _referee,
     "group-halt": _group_halt,
     "set-position": _set_position,
     "set-velocity": _set_velocity,

@@ -62,7 +62,8 @@ from typing import Iterable, NamedTuple
 
 from racbot.server.adaptive import AdaptiveChannel, ChannelParams
 from racbot.server.allocation import body_wrench, wheel_torques
-from racbot.wire.commands import Command, Dribble, Halt, Kick, SetPosition, SetVelocity
+from racbot.wire.commands import (GAME_RULES, STOP_SPEED_MPS, Command, Dribble, Halt, Kick, SetPosition,
+                                  SetVelocity)
 from racbot.server.geometry import Pose, VisionPose, pose_error, wrap_angle
 from racbot.server.config import ControllerConfig
 from racbot.server.estimator import EstimatorStats, PoseEstimator
@@ -155,6 +156,9 @@ _PREDICT_HORIZON_S = 0.1
 # Reported before the first vision frame (``Snapshot.localized`` is False).
 _UNKNOWN_POSE = Pose(0.0, 0.0, 0.0)
 _HALTED_REASON = "robot stopped and holds its pose"
+_GAME_HALT_REASON = "the referee called HALT: braked to a stop; holds its pose until a new command after the HALT"
+_GAME_HALT_REFUSAL = "the referee's HALT is in force: no motion until the game goes on"
+_GAME_CAPS = {"stop": "the referee's STOP", "silent": "the referee fell silent (obeyed as STOP)"}
 
 
 @dataclass(frozen=True, slots=True)
@@ -251,6 +255,10 @@ class Controller:
         self._active_seq: int | None = None  # seq of the command being carried out, on its later events
         self._active_name: str | None = None
         self._cmd_v_max: float | None = None  # the running setPosition's own v_max
+        self._velocity_cmd = (0.0, 0.0)       # the running setVelocity's (v, angle) as given
+        self.game = "none"                    # the referee's rule obeyed (wire.commands.GAME_RULES)
+        self._game_next: str | None = None    # a new rule, taken at the next tick
+        self._game_cap: float | None = None   # the speed cap of the rule (STOP), if any
         self._halt_reason = _HALTED_REASON    # what the next ``halted`` event says
         self._anchor_pending = False          # a brake waits for a fresh wheel-speed measurement
         self._anchor_after_s = -math.inf      # ... from encoder samples taken after this time
@@ -325,10 +333,59 @@ class Controller:
         self._delay_design_s = cfg.adaptive.delay_design_s
         self._compensate = cfg.adaptive.delay_compensation
         self._lag2_m2, self._lag_rad = safety.replan_lag_m ** 2, safety.replan_lag_rad
-        self.limiter.v_limit = lim.v_max_mps if self._cmd_v_max is None else min(lim.v_max_mps, self._cmd_v_max)
+        self.limiter.v_limit = self._speed_limit()
         self._a_max, self._d_max, self._alpha_max = lim.a_max_mps2, lim.d_max_mps2, lim.alpha_max_radps2
 
+    def _speed_limit(self) -> float:
+        """The active speed limit: v_max, a running setPosition's own v_max, the referee's STOP cap."""
+        limit = self.config.limits.v_max_mps
+        for cap in (self._cmd_v_max, self._game_cap):
+            if cap is not None and cap < limit:
+                limit = cap
+        return limit
+
     # -- between ticks ----------------------------------------------------------
+
+    def obey(self, rule: str) -> None:
+        """Obey the referee's game ``rule`` (one of ``GAME_RULES``) from the next tick on.
+
+        ``halt``: a moving robot brakes and holds (``halted`` says why); motion,
+        kick and dribble commands are refused until the rule changes; the robot
+        then stays halted until a new command.  ``stop`` and ``silent``: speed
+        at most STOP_SPEED_MPS; a running command faster than that is planned
+        again at it, new ones are accepted and capped (their answer says so).
+        ``run`` and ``none``: no restriction.  Cheap to call every tick.
+        """
+        if rule == self.game and self._game_next is None:
+            return
+        if rule not in GAME_RULES:
+            raise ValueError(f"game rule must be one of {', '.join(GAME_RULES)}, got {rule!r}")
+        self._game_next = rule
+
+    def _enter_game(self, now_s: float, pose: Pose, v: float, w: float) -> None:
+        rule, self._game_next = self._game_next, None
+        if rule is None or rule == self.game:
+            return
+        self.game = rule
+        cap = self._game_cap = STOP_SPEED_MPS if rule in _GAME_CAPS else None
+        self.limiter.v_limit = self._speed_limit()
+        mode = self.mode
+        if rule == "halt":
+            if mode is _POSITION or mode is _VELOCITY:
+                self.mode = _HALTING
+                self._active_seq, self._active_name = None, "halt"
+                self._drop_motion()
+                self._brake(now_s, pose, v, w, _GAME_HALT_REASON)
+        elif cap is not None and self.estimator.initialized:
+            if mode is _POSITION and self._target is not None:
+                target = self._target
+                v_max = cap if self._cmd_v_max is None or self._cmd_v_max > cap else self._cmd_v_max
+                self.planner.set_position(now_s, pose, target.x, target.y,
+                                          target.h if self._heading_given else None, v_max)
+                self._path_end_s = None
+            elif mode is _VELOCITY and abs(self._velocity_cmd[0]) > cap:
+                self.planner.set_velocity(now_s, pose, math.copysign(cap, self._velocity_cmd[0]),
+                                          self._velocity_cmd[1])
 
     def fault(self, now_s: float, reason: str) -> ControllerEvent | None:
         """Enter ``fault`` for a cause found outside the tick (a tick raised, the drive went quiet).
@@ -375,7 +432,7 @@ class Controller:
         self._target = None
         self._path_end_s = None
         self._cmd_v_max = None
-        self.limiter.v_limit = self.config.limits.v_max_mps
+        self.limiter.v_limit = self._speed_limit()
         self.limiter.target(None, None)
         self._timed_out = False
 
@@ -393,6 +450,8 @@ class Controller:
     def _refuse(self, command: Command) -> str | None:
         """Why a command cannot be honoured now, or None."""
         name = COMMAND_NAMES[type(command)]
+        if self.game == "halt" and not isinstance(command, Halt):
+            return _GAME_HALT_REFUSAL
         if (self._mode_for_commands(), name) not in TRANSITIONS:
             return REFUSALS.get(self.mode, f"{name} not allowed in mode {self.mode.value}")
         if isinstance(command, Halt):
@@ -418,7 +477,9 @@ class Controller:
         last = None
         for command in commands:
             if isinstance(command, (Kick, Dribble)):
-                if self.mode in _STOPPED:
+                if self.game == "halt" and not (isinstance(command, Dribble) and not command.on):
+                    events.append(ControllerEvent(now_s, "rejected", command.seq, _GAME_HALT_REFUSAL))
+                elif self.mode in _STOPPED:
                     events.append(ControllerEvent(now_s, "rejected", command.seq,
                                                   REFUSED_STOPPED.format(mode=self.mode.value)))
                 else:
@@ -436,11 +497,16 @@ class Controller:
                 self.mode = TRANSITIONS[(self._mode_for_commands(), name)]
             self._active_seq, self._active_name = command.seq, name
             self._fault_reason = None  # fault only takes halt, which leaves it
+            cap = self._game_cap
             if isinstance(command, SetPosition):
                 text = f"setPosition to ({command.x:.3f}, {command.y:.3f})"
+                if cap is not None and (command.v_max_mps is None or command.v_max_mps > cap):
+                    text += f" at most {cap:.2f} m/s: {_GAME_CAPS[self.game]}"
             elif isinstance(command, SetVelocity):
                 self._timed_out = False
                 text = f"setVelocity {command.v:.3f} m/s at {command.angle:.3f} rad"
+                if cap is not None and abs(command.v) > cap:
+                    text += f", capped at {cap:.2f} m/s: {_GAME_CAPS[self.game]}"
             else:
                 self._timed_out = False
                 text = "halt"
@@ -454,9 +520,12 @@ class Controller:
 
     def _start(self, now_s: float, command: Command, pose: Pose, v: float, w: float, was_braking: bool) -> None:
         """Plan the accepted ``command`` (from ``pose``, the robot moving at ``(v, w)``)."""
-        lim = self.config.limits
+        cap = self._game_cap
         if isinstance(command, SetPosition):
-            self.planner.set_position(now_s, pose, command.x, command.y, command.h, command.v_max_mps)
+            v_max = command.v_max_mps
+            if cap is not None and (v_max is None or v_max > cap):
+                v_max = cap
+            self.planner.set_position(now_s, pose, command.x, command.y, command.h, v_max)
             target = self.planner.target
             self._target = target if target is not None else Pose(command.x, command.y, pose.h)
             self._heading_given = command.h is not None
@@ -467,15 +536,16 @@ class Controller:
             self._stale_since_s = None
             self.terminal.reset()
             self._cmd_v_max = command.v_max_mps
-            self.limiter.v_limit = lim.v_max_mps if command.v_max_mps is None else min(lim.v_max_mps,
-                                                                                        command.v_max_mps)
+            self.limiter.v_limit = self._speed_limit()
             self.limiter.target(command.x, command.y)
             return
         self._drop_motion()
         if isinstance(command, SetVelocity):
             self._anchor_pending = False
             self._stale_since_s = None
-            self.planner.set_velocity(now_s, pose, command.v, command.angle)
+            self._velocity_cmd = (command.v, command.angle)
+            v = command.v if cap is None or abs(command.v) <= cap else math.copysign(cap, command.v)
+            self.planner.set_velocity(now_s, pose, v, command.angle)
             self._velocity_expires_s = None if command.ttl_s is None else now_s + command.ttl_s
         elif self.mode is _HALTING and not was_braking:
             self._brake(now_s, pose, v, w, _HALTED_REASON)
@@ -621,6 +691,8 @@ class Controller:
 
         if stalled and self.mode in _RUNNING:
             self._stall(now_s, gap, pose)
+        if self._game_next is not None:
+            self._enter_game(now_s, pose, v_meas, w_meas)
         if commands:
             was_braking = self.mode is _HALTING
             command = self._answer(now_s, commands, events)

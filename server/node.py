@@ -181,6 +181,10 @@ class RobotHost:
         self.bad_frames = 0
         self.vision_dropped = 0      # frames pushed out of the full vision queue unread
         self._vision_sub = self.session.declare_subscriber(self.keys.vision("*"), self._on_vision)
+        # The referee: the last command heard and when (our clock); every robot obeys its rule.
+        self.referee: tuple[str, float] | None = None
+        self.bad_referee = 0
+        self._referee_sub = self.session.declare_subscriber(self.keys.referee(), self._on_referee)
 
     def check_unique(self, robots: list[tuple[str, int]]) -> None:
         """Refuse to be a second process for any of ``robots``: someone holding its token answers."""
@@ -202,6 +206,27 @@ class RobotHost:
             self.loop.wake.set()  # fuse it now rather than up to a period later
         except Exception as exc:  # a callback must never raise into Zenoh
             print(f"robots: vision callback failed: {exc!r}", file=sys.stderr)
+
+    def _on_referee(self, sample: zenoh.Sample) -> None:
+        try:
+            state = wire.GameState.decode(sample.payload.to_bytes())
+        except wire.DecodeError:
+            self.bad_referee += 1
+            return
+        except Exception as exc:  # a callback must never raise into Zenoh
+            print(f"robots: referee callback failed: {exc!r}", file=sys.stderr)
+            return
+        changed = self.referee is None or self.referee[0] != state.command
+        self.referee = (state.command, self._clock())  # one assignment: the loop reads it whole
+        if changed:
+            self.loop.wake.set()  # a HALT brakes from the next tick, not a period later
+
+    def game_rule(self, now_s: float) -> str:
+        """The rule every robot of ours obeys now (``wire.GAME_RULES``)."""
+        heard = self.referee
+        if heard is None:
+            return "none"
+        return wire.game_rule(heard[0], silent=now_s - heard[1] > wire.REFEREE_SILENT_S)
 
     def _hand_out_vision(self) -> None:
         """Decode the waiting frames once; give each robot of ours its detections (capture times on our clock)."""
@@ -232,7 +257,9 @@ class RobotHost:
     def _tick(self, early: bool) -> None:
         if self._vision:
             self._hand_out_vision()
+        rule = self.game_rule(self._clock())
         for robot in self.robots:
+            robot.controller.obey(rule)
             try:
                 robot._tick(early)
             except Exception as exc:  # _tick faults its own robot; this is the last net for the others
@@ -258,6 +285,7 @@ class RobotHost:
         for robot in self.robots:
             robot._undeclare_inputs()
         self._vision_sub.undeclare()
+        self._referee_sub.undeclare()
         self.outbox.close()
         for robot in self.robots:
             robot._close_outputs()
@@ -621,7 +649,7 @@ class RobotNode:
             arrived=snap.arrived, vision_age=snap.vision_age_s,
             gating={"applied": est.frames_applied, "outliers": est.outliers_rejected, "too_late": est.too_late,
                     "out_of_order": est.out_of_order, "resets": est.resets},
-            loop=self.counters(), fault_reason=snap.fault_reason,
+            loop=self.counters(), fault_reason=snap.fault_reason, game=self.controller.game,
         )
 
     # -- lifetime ----------------------------------------------------------------------

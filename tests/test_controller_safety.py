@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 import pytest
 
-from racbot.wire.commands import Command, Halt, SetPosition, SetVelocity
+from racbot.wire.commands import STOP_SPEED_MPS, Command, Halt, SetPosition, SetVelocity
 from racbot.server.config import (ConfigError, ControllerConfig, SafetyParams, config_from_mapping,
                                   default_config, flatten, with_changes)
 from racbot.server.controller import _SPEED_WINDOW, Controller, ControllerEvent, Mode, Snapshot
@@ -693,3 +693,51 @@ def test_after_a_stall_the_wheels_are_held_until_the_encoders_have_caught_up():
         assert out.snapshot.v_desired_mps > -0.01, f"reversing at tick {k}: {out.snapshot.v_desired_mps}"
     assert out.snapshot.mode is Mode.HALTED
     assert abs(out.snapshot.reference.x - out.snapshot.pose.x) < 0.005
+
+
+# --- 11. the referee's rules: HALT holds every robot still, STOP caps the speed ---------------
+
+def _obey(rule: str) -> Callable[[Rig, float], None]:
+    return lambda rig, t: rig.ctrl.obey(rule)
+
+
+def test_a_referee_halt_brakes_a_running_robot_within_two_seconds_and_refuses_motion_until_it_ends():
+    # At 2 m/s (v_max) along +x, the referee calls HALT; new commands arrive during it and after.
+    rig = Rig(Pose(-3.5, 0.0, 0.0))
+    rig.at(0.1, SetVelocity(2.0, 0.0, seq=1, ttl_s=5.0)).call(1.5, _obey("halt"))
+    rig.at(2.0, SetPosition(0.0, 1.0, seq=2), SetVelocity(1.0, 0.0, seq=3))
+    rig.call(4.0, _obey("run")).at(4.5, SetPosition(1.0, 0.5, seq=4))
+    rig.run(8.0)
+    assert abs(rig.state_at(1.5)[4]) > 1.9  # it was at full speed
+    halted = rig.event("halted")
+    assert halted.seq is None and "referee called HALT" in halted.reason
+    # Still within 2 s of the HALT (the SSL's promise), in ground truth, and still until the HALT ends.
+    still = rig.after(3.5)
+    still = still[still[:, 0] < 4.5]
+    assert np.abs(still[:, 4]).max() < 0.01 and np.ptp(still[:, 1]) < 0.005
+    rejected = {e.seq: e.reason for e in rig.events if e.kind == "rejected"}
+    assert set(rejected) == {2, 3} and all("HALT is in force" in r for r in rejected.values())
+    # After the HALT the robot stays halted until a new command, then obeys it.
+    assert [e.seq for e in rig.events if e.kind == "accepted"] == [1, 4]
+    arrived = [e for e in rig.events if e.kind == "arrived" and e.seq == 4]
+    assert arrived, [(e.kind, e.seq, e.reason) for e in rig.events]
+    _, x, y, *_ = rig.state_at(8.0)
+    assert math.hypot(x - 1.0, y - 0.5) < 0.01
+
+
+@pytest.mark.parametrize("rule", ["stop", "silent"])
+def test_a_referee_stop_caps_a_running_move_and_new_commands_at_the_stop_speed(rule):
+    # A setPosition across the field at v_max (2 m/s); STOP (or a referee gone silent) at 1.2 s.
+    rig = Rig(Pose(-3.5, -1.0, 0.0))
+    rig.at(0.1, SetPosition(3.5, -1.0, seq=1)).call(1.2, _obey(rule)).run(2.5)
+    assert np.abs(rig.table()[:, 4]).max() > 1.9  # at full speed before
+    # Braked to the cap at d_max (0.5 m/s at 3 m/s^2: 0.17 s, well inside the SSL's 2 s), then under it.
+    assert np.abs(rig.after(2.2)[:, 4]).max() <= STOP_SPEED_MPS * 1.03
+    rig.at(2.5, SetVelocity(2.0, math.pi / 2, seq=2, ttl_s=1.0)).run(4.0)
+    accepted = [e for e in rig.events if e.kind == "accepted" and e.seq == 2][0]
+    assert "capped at 1.50 m/s" in accepted.reason and ("silent" in accepted.reason) == (rule == "silent")
+    assert np.abs(rig.after(2.2)[:, 4]).max() <= STOP_SPEED_MPS * 1.03
+    assert np.abs(rig.after(3.0)[:, 4]).max() > STOP_SPEED_MPS * 0.9  # it drives, at the cap
+    # Play resumes: the cap is lifted for the next command.
+    rig.call(4.0, _obey("run")).at(4.1, SetVelocity(2.0, 0.0, seq=3, ttl_s=1.0)).run(5.2)
+    assert np.abs(rig.after(4.8)[:, 4]).max() > 1.9

@@ -59,10 +59,13 @@ DECODERS: dict[str, tuple[Callable[[bytes], Any], type | tuple[type, ...], int]]
     "PlaceBall": (wire.PlaceBall.decode, wire.PlaceBall, 1024),
     "config set": (wire.decode_config_set, dict, 1024),
     "config reply": (wire.decode_config_reply, tuple, 16384),
+    "GameState": (wire.GameState.decode, wire.GameState, 1024),
+    "referee command": (wire.decode_referee_command, tuple, 1024),
+    "referee reply": (wire.decode_referee_reply, tuple, 1024),
 }
 NAMES = list(DECODERS)
 # Robot-published messages ignore fields they do not know (protocol.md's version rule).
-LENIENT = {"State", "Event", "config reply"}
+LENIENT = {"State", "Event", "config reply", "GameState", "referee reply"}
 
 
 def packed(obj: Any) -> bytes:
@@ -74,6 +77,8 @@ STATE = wire.State(1797000000.02, "blue", 3, "position", (1.0, -2.0, 0.5), (0.4,
                    error=(0.01, -0.02, 0.003), vel_desired=(0.5, 0.1), torque=(0.02, -0.01),
                    theta_v=(2.0, 0.3, 0.0), theta_w=(0.01, 0.002, 0.0), arrived=False, vision_age=0.02,
                    gating={"applied": 10, "outliers": 1}, loop={"rate_hz": 500.0, "ticks": 1000})
+GAME = wire.GameState(1797000000.5, "NORMAL_FIRST_HALF", "STOP", 4, 1797000000.1, (2, 1), 95.5,
+                      blue_on_positive_half=True, placement=None, next_command="PREPARE_KICKOFF_YELLOW")
 VALID: dict[str, bytes] = {
     "setPosition": wire.encode_set_position(1.0, -0.5, 1.5, seq=7, v_max=1.0),
     "setVelocity": wire.encode_set_velocity(0.3, 1.3, seq=8, ttl=0.5),
@@ -95,6 +100,9 @@ VALID: dict[str, bytes] = {
     "PlaceBall": wire.PlaceBall((0.0, 0.0), (1.0, -2.0)).encode(),
     "config set": wire.encode_config_set({"kinematic.k_x_ps": 4.0, "adaptive.enabled": True, "limits.n": 3}),
     "config reply": wire.encode_config_reply(True, {"kinematic.k_x_ps": 4.0, "adaptive.enabled": False}, "applied"),
+    "GameState": GAME.encode(),
+    "referee command": wire.encode_referee_command("BALL_PLACEMENT_YELLOW", (1.5, -2.0)),
+    "referee reply": wire.encode_referee_reply(True, "HALT given (counter 4)", GAME),
 }
 BASE: dict[str, dict[str, Any]] = {name: msgpack.unpackb(data) for name, data in VALID.items()}
 FIELD_NAMES = sorted({key for obj in BASE.values() for key in obj} | set(wire.VisionFrame.DETECTION_FIELDS)

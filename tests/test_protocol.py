@@ -42,6 +42,7 @@ def test_key_table_matches_the_code():
         k.event("blue", 3), k.alive("blue", 3), k.config("blue", 3), k.sim_torque("blue", 3),
         k.sim_encoder("blue", 3), k.sim_truth("blue", 3), k.sim_disturb(), k.sim_alive(),
         k.sim_ball_truth(), k.sim_ball_place(), k.command("blue", 3, "kick"), k.command("blue", 3, "dribble"),
+        k.referee(), k.referee_command(),
     }
     templated = {t.format(prefix="racbot").replace("<team>", "blue").replace("<id>", "3").replace("<camera>", "0")
                  for t in code_keys}
@@ -98,6 +99,28 @@ def test_vision_frame_fields_are_documented():
     assert tuple(rows) == wire.VisionFrame.FIELDS
     assert tuple(re.findall(r"`([a-z_]+)`", rows["robots"][2])) == wire.VisionFrame.DETECTION_FIELDS
     assert tuple(re.findall(r"`([a-z_]+)`", rows["balls"][2])) == wire.VisionFrame.BALL_FIELDS
+
+
+def test_the_referee_section_is_the_codes():
+    section = DOC[DOC.index("## The referee"):DOC.index("## Worked examples")]
+    rows = {row[0].strip("`"): row for row in _table_rows(_section("### GameState"))[:len(wire.GameState.FIELDS)]}
+    assert tuple(rows) == wire.GameState.FIELDS
+    assert tuple(re.findall(r"[A-Z_]{4,}", rows["command"][2])) == wire.REFEREE_COMMANDS
+    assert tuple(re.findall(r"[A-Z_]{4,}", rows["stage"][2])) == wire.STAGES
+    assert f"At most {wire.MAX_COMMAND_BYTES} bytes" in section
+    # The rule table: every rule the robot reports, and the numbers it obeys.
+    rule_table = section[section.index("**Robots obey it themselves**"):section.index("### Referee commands")]
+    rules = [row[1] for row in _table_rows(rule_table)]
+    assert sorted(rules) == sorted(wire.GAME_RULES)
+    assert f"**{wire.STOP_SPEED_MPS} m/s**" in section and f"**{wire.REFEREE_SILENT_S} s**" in section
+    for rule in wire.GAME_RULES:
+        assert rule in _section("### State")
+    # The query and its reply, as the codec builds them.
+    assert msgpack.unpackb(wire.encode_referee_command("BALL_PLACEMENT_BLUE", (1.0, 2.0))) == \
+        {"command": "BALL_PLACEMENT_BLUE", "placement": [1.0, 2.0]}
+    state = wire.GameState(1.0, "NORMAL_FIRST_HALF", "STOP", 3, 0.5, (0, 0), 10.0)
+    assert set(msgpack.unpackb(wire.encode_referee_reply(True, "", state))) == {"ok", "reason", "counter", "command"}
+    assert '`{"ok": bool, "reason": string,\n"counter": integer, "command": string}`' in section
 
 
 def _hex_blocks() -> list[bytes]:

@@ -29,7 +29,8 @@ from typing import Any, Mapping
 
 import msgpack
 
-from racbot.wire.commands import KICK_MAX_MPS, Dribble, Halt, Kick, SetPosition, SetVelocity
+from racbot.wire.commands import (GAME_RULES, KICK_MAX_MPS, REFEREE_COMMANDS, REFEREE_SILENT_S,  # noqa: F401
+                                  STAGES, STOP_SPEED_MPS, Dribble, Halt, Kick, SetPosition, SetVelocity, game_rule)
 # The key expressions are the contract's too: re-exported, so ``codec.Keys`` is ``keys.Keys``.
 from racbot.wire.keys import (COMMANDS, DEFAULT_PREFIX, KEY_TABLE, MAX_ROBOT_ID, TEAMS, Keys,  # noqa: F401
                               _ELLIPSIS, _type_name, check_robot, describe)
@@ -483,10 +484,11 @@ class State:
     gating: dict[str, int] = field(default_factory=dict)
     loop: dict[str, float] = field(default_factory=dict)
     fault_reason: str | None = None
+    game: str = "none"
 
     FIELDS = ("t", "team", "id", "mode", "pose", "vel", "target", "localized", "cov", "ref", "error",
               "vel_desired", "torque", "theta_v", "theta_w", "arrived", "vision_age", "gating", "loop",
-              "fault_reason")
+              "fault_reason", "game")
 
     def encode(self) -> bytes:
         msg = {name: getattr(self, name) for name in self.FIELDS}
@@ -509,6 +511,7 @@ class State:
             theta_w=r.numbers("theta_w", (3,), d["theta_w"]), arrived=r.boolean("arrived", d["arrived"]),
             vision_age=r.number("vision_age", None, nil=True), gating=r.table("gating", default={}),
             loop=r.table("loop", default={}), fault_reason=r.text("fault_reason", default=None, nil=True),
+            game=r.text("game", GAME_RULES, d["game"]),
         )
 
 
@@ -741,6 +744,86 @@ class Disturb:
 
 
 _DISTURB_DEFAULTS = _defaults(Disturb)
+
+
+# --- the referee ---------------------------------------------------------------------
+
+@dataclass(frozen=True, slots=True)
+class GameState:
+    """Referee -> everyone (``{prefix}/referee``, about 40 a second), after the SSL game controller's.
+
+    ``counter`` changes with each command; ``command_t`` is when it was given
+    (UNIX s).  ``time_left``: seconds left of the stage.  ``placement``: where
+    the ball is being placed (BALL_PLACEMENT_*), else None.
+    ``blue_on_positive_half``: blue defends the goal at +x.
+    """
+
+    t: float
+    stage: str
+    command: str
+    counter: int
+    command_t: float
+    score: tuple[int, int]  # (blue, yellow)
+    time_left: float
+    blue_on_positive_half: bool = False
+    placement: tuple[float, float] | None = None
+    next_command: str | None = None
+
+    FIELDS = ("t", "stage", "command", "counter", "command_t", "score", "time_left",
+              "blue_on_positive_half", "placement", "next_command")
+
+    def encode(self) -> bytes:
+        return pack({"t": self.t, "stage": self.stage, "command": self.command, "counter": self.counter,
+                     "command_t": self.command_t, "score": {"blue": self.score[0], "yellow": self.score[1]},
+                     "time_left": self.time_left, "blue_on_positive_half": self.blue_on_positive_half,
+                     "placement": None if self.placement is None else list(self.placement),
+                     "next_command": self.next_command})
+
+    @staticmethod
+    def decode(data: bytes) -> "GameState":
+        """Every field this version knows is checked; fields it does not know are ignored."""
+        r = _Reader(unpack(data, MAX_COMMAND_BYTES), "game state", None, side="client")
+        score = r.table("score")
+        if set(score) != {"blue", "yellow"} or not all(type(v) is int and v >= 0 for v in score.values()):
+            raise r.fail("field 'score' must map blue and yellow to goals (integers >= 0)")
+        msg = GameState(r.number("t"), r.text("stage", STAGES), r.text("command", REFEREE_COMMANDS),
+                        r.integer("counter", lo=0), r.number("command_t"), (score["blue"], score["yellow"]),
+                        r.number("time_left"), r.boolean("blue_on_positive_half", False),
+                        r.numbers("placement", (2,), None, nil=True),
+                        r.text("next_command", REFEREE_COMMANDS, None, nil=True))
+        if msg.time_left < 0:
+            raise r.fail(f"field 'time_left' must be >= 0, got {describe(msg.time_left)}")
+        return msg
+
+
+def encode_referee_command(command: str, placement: tuple[float, float] | None = None) -> bytes:
+    """A query to the referee (``{prefix}/referee/cmd``): give ``command`` now."""
+    msg: dict[str, Any] = {"command": command}
+    if placement is not None:
+        msg["placement"] = list(placement)
+    return pack(msg)
+
+
+def decode_referee_command(data: bytes | None) -> tuple[str, tuple[float, float] | None]:
+    """``(command, placement)``; placement is required by BALL_PLACEMENT_* and refused by the others."""
+    if not data:
+        raise DecodeError("referee command: empty query (expected a map with 'command')")
+    r = _Reader(unpack(data, MAX_COMMAND_BYTES), "referee command", ("command", "placement", "ver"), side="referee")
+    command = r.text("command", REFEREE_COMMANDS)
+    placement = r.numbers("placement", (2,), None, nil=True)
+    if command.startswith("BALL_PLACEMENT") != (placement is not None):
+        raise r.fail("'placement' [x, y] goes with BALL_PLACEMENT_* and only with them")
+    return command, placement
+
+
+def encode_referee_reply(ok: bool, reason: str, state: GameState) -> bytes:
+    return pack({"ok": ok, "reason": reason, "counter": state.counter, "command": state.command})
+
+
+def decode_referee_reply(data: bytes) -> tuple[bool, str, int, str]:
+    """``(ok, reason, counter, command)``: the referee's answer and the command now in force."""
+    r = _Reader(unpack(data, MAX_COMMAND_BYTES), "referee reply", None, side="client")
+    return r.boolean("ok"), r.text("reason", default=""), r.integer("counter", lo=0), r.text("command", REFEREE_COMMANDS)
 
 
 # --- run-time configuration ---------------------------------------------------------------

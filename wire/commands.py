@@ -102,3 +102,31 @@ class Dribble:
 
 Motion = SetPosition | SetVelocity | Halt
 Command = SetPosition | SetVelocity | Halt | Kick | Dribble
+
+
+# --- the referee -------------------------------------------------------------------
+
+# The referee's commands, by the SSL game controller's names.
+REFEREE_COMMANDS = ("HALT", "STOP", "NORMAL_START", "FORCE_START",
+                    "PREPARE_KICKOFF_BLUE", "PREPARE_KICKOFF_YELLOW",
+                    "BALL_PLACEMENT_BLUE", "BALL_PLACEMENT_YELLOW")
+# The game's stages (a scrimmage plays one period).
+STAGES = ("NORMAL_FIRST_HALF_PRE", "NORMAL_FIRST_HALF", "POST_GAME")
+# Under STOP every robot keeps below this speed (m/s; the SSL rules' 1.5 m/s).
+STOP_SPEED_MPS = 1.5
+# A referee heard once and then silent for longer than this is obeyed as a STOP (s): a fail-safe.
+REFEREE_SILENT_S = 1.0
+# What a robot makes of the game: ``none`` (no referee heard: no restriction), ``run``, ``stop``
+# (speed at most STOP_SPEED_MPS), ``halt`` (brake and stay still), ``silent`` (obeyed as stop).
+GAME_RULES = ("none", "run", "stop", "halt", "silent")
+
+
+def game_rule(command: str | None, silent: bool) -> str:
+    """The rule a robot obeys under the referee's last ``command`` (None: never heard)."""
+    if command is None:
+        return "none"
+    if command == "HALT":
+        return "halt"  # a referee's HALT holds even if the referee then falls silent
+    if silent:
+        return "silent"
+    return "stop" if command == "STOP" or command.startswith("BALL_PLACEMENT") else "run"

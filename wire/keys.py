@@ -132,6 +132,13 @@ class Keys:
     def sim_alive(self) -> str:
         return f"{self.prefix}/sim/alive"
 
+    # The referee.
+    def referee(self) -> str:
+        return f"{self.prefix}/referee"
+
+    def referee_command(self) -> str:
+        return f"{self.prefix}/referee/cmd"
+
     # Wildcards.
     def all_alive(self) -> str:
         return f"{self.prefix}/robot/*/*/alive"
@@ -179,6 +186,8 @@ KEY_TABLE: tuple[tuple[str, str, str], ...] = (
     ("{prefix}/sim/ball/truth", "field sim (with a ball)", "BallTruth"),
     ("{prefix}/sim/ball/place", "referee, viewer, tests", "PlaceBall"),
     ("{prefix}/sim/alive", "field sim", "liveliness token"),
+    ("{prefix}/referee", "referee", "GameState"),
+    ("{prefix}/referee/cmd", "referee (queryable)", "RefereeReply"),
 )
 
 

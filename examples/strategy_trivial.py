@@ -1,0 +1,51 @@
+"""The simplest strategy that scores: every robot runs for the ball and kicks it at the other goal.
+
+Written only against racbot's public client library.  Each robot drives to
+a point behind the ball on the line to the goal, then arms the kicker and
+pushes through the ball.  It obeys the referee as the team strategy does.
+
+    racbot strategy examples/strategy_trivial.py --team yellow --connect tcp/127.0.0.1:7447
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+
+from racbot.client.api import Field
+
+RATE_HZ = 20.0
+HALF_LENGTH = 4.5  # SSL division B, m
+BEHIND_M = 0.14
+
+
+def play(field: Field, team: str, stop: threading.Event) -> None:
+    robots = {}
+    armed_at: dict = {}
+    t, pause = 0.0, threading.Event()
+    while not stop.is_set():
+        pause.wait(1.0 / RATE_HZ)
+        t += 1.0 / RATE_HZ
+        world = field.world()
+        game = world.game
+        command = game.command if game is not None else "FORCE_START"
+        if command not in ("NORMAL_START", "FORCE_START") or world.ball is None:
+            continue  # HALT, STOP, kickoffs and placements: stand still and let the referee work
+        bx, by = world.ball
+        defends_positive = (team == "blue") == bool(game is not None and game.blue_on_positive_half)
+        goal_x = -HALF_LENGTH if defends_positive else HALF_LENGTH
+        g = math.hypot(goal_x - bx, by) or 1.0
+        ux, uy = (goal_x - bx) / g, -by / g
+        for ref, state in world.robots.items():
+            if ref.team != team:
+                continue
+            robot = robots.get(ref) or robots.setdefault(ref, field.robot(ref.team, ref.id))
+            x, y = bx - BEHIND_M * ux, by - BEHIND_M * uy
+            d = math.hypot(x - state.pose[0], y - state.pose[1])
+            if d < 0.06:
+                if t - armed_at.get(ref, -math.inf) > 1.0:
+                    robot.send_kick(4.0, ttl=1.0)
+                    armed_at[ref] = t
+                robot.send_position(bx + 0.15 * ux, by + 0.15 * uy, math.atan2(uy, ux), v_max=1.0)
+            else:
+                robot.send_velocity(min(2.0, 1.5 * d + 0.2), math.atan2(y - state.pose[1], x - state.pose[0]), ttl=0.3)

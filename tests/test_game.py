@@ -1,0 +1,168 @@
+"""The referee's rules (racbot.client.game), sans I/O: the game's course for a ball put where a test says."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from racbot.client.game import (GOAL_PAUSE_S, KICKOFF_MAX_S, PLACEMENT_PAUSE_S, START_PAUSE_S, Action, Game,
+                                kickoff_places)
+from racbot.client.values import RobotRef
+from racbot.server.config import FieldParams
+from racbot.wire.commands import game_rule
+
+FIELD = FieldParams()  # SSL division B: 9 x 6 m, goals 1 m wide
+CENTRE = (0.0, 0.0)
+
+
+def _played(game: Game, t: float, ball=CENTRE, in_place=False, step=0.025) -> list[Action]:
+    """Update the game every ``step`` (the referee's 40 Hz) until ``t``; every action it asked for."""
+    actions = []
+    now = game.last_s
+    while now < t - 1e-9:
+        now = min(t, now + step)
+        actions += game.update(now, ball, in_place)
+    return actions
+
+
+def _kicked_off(game: Game) -> float:
+    """Start a game and play its first kickoff with every robot in place; the time play began."""
+    game.start(0.0)
+    _played(game, START_PAUSE_S + 0.5, in_place=True)
+    assert game.command == "NORMAL_START"
+    return game.last_s
+
+
+def test_a_game_starts_with_a_stop_then_blues_kickoff_prepared_then_started_once_robots_are_in_place():
+    game = Game(FIELD, 60.0, 0.0)
+    assert (game.stage, game.command, game.counter) == ("NORMAL_FIRST_HALF_PRE", "HALT", 0)
+    game.start(0.0)
+    assert (game.stage, game.command, game.counter) == ("NORMAL_FIRST_HALF", "STOP", 1)
+    assert game.next_command == "PREPARE_KICKOFF_BLUE"
+    actions = _played(game, START_PAUSE_S + 0.1)
+    assert game.command == "PREPARE_KICKOFF_BLUE" and game.counter == 2 and game.next_command == "NORMAL_START"
+    assert Action("place_ball", at=CENTRE) in actions and Action("kickoff", team="blue") in actions
+    _played(game, 5.0)  # robots not in place yet: it waits
+    assert game.command == "PREPARE_KICKOFF_BLUE"
+    _played(game, 5.1, in_place=True)
+    assert game.command == "NORMAL_START" and game.counter == 3
+    assert (game.kickoffs, game.kickoffs_reached) == (1, 1)
+
+
+def test_a_kickoff_whose_robots_never_get_in_place_starts_anyway_and_is_counted_as_not_reached():
+    game = Game(FIELD, 60.0, 0.0)
+    game.start(0.0)
+    _played(game, START_PAUSE_S + KICKOFF_MAX_S + 0.1)
+    assert game.command == "NORMAL_START" and (game.kickoffs, game.kickoffs_reached) == (1, 0)
+    assert "not in place" in game.history[-1][2]
+
+
+@pytest.mark.parametrize("blue_on_positive_half, x, scorer, conceder", [
+    (False, 4.6, "blue", "yellow"),    # yellow defends +x: the ball in the +x goal is blue's goal
+    (False, -4.6, "yellow", "blue"),
+    (True, 4.6, "yellow", "blue"),
+])
+def test_a_goal_is_scored_once_then_stop_then_the_conceding_teams_kickoff(blue_on_positive_half, x, scorer, conceder):
+    game = Game(FIELD, 60.0, 0.0, blue_on_positive_half=blue_on_positive_half)
+    start = _kicked_off(game)
+    _played(game, start + 3.0, ball=(x * 0.5, 0.1))
+    _played(game, start + 3.5, ball=(x, 0.1))  # in the goal, and it stays there a while
+    assert game.score == {scorer: 1, conceder: 0}
+    assert game.command == "STOP" and game.next_command == f"PREPARE_KICKOFF_{conceder.upper()}"
+    assert len(game.goals) == 1 and game.goals[0].team == scorer
+    assert game.goals[0].game_s == pytest.approx(start + 3.0, abs=0.05)
+    actions = _played(game, start + 3.5 + GOAL_PAUSE_S, ball=(x, 0.1))
+    assert game.command == f"PREPARE_KICKOFF_{conceder.upper()}"
+    assert actions == [Action("place_ball", at=CENTRE), Action("kickoff", team=conceder)]
+    assert game.score[scorer] == 1  # the ball still in the goal is not a second goal
+
+
+@pytest.mark.parametrize("ball, placed", [
+    ((1.0, 3.05), (1.0, 2.8)),      # over the touch line
+    ((4.6, 1.0), (4.3, 1.0)),       # over the goal line, beside the goal
+    ((-4.7, -3.2), (-4.3, -2.8)),   # over the corner
+])
+def test_a_ball_out_of_the_field_is_placed_inside_then_play_resumes(ball, placed):
+    game = Game(FIELD, 60.0, 0.0)
+    start = _kicked_off(game)
+    actions = _played(game, start + 1.0, ball=ball)
+    assert game.command.startswith("BALL_PLACEMENT_") and game.placement == pytest.approx(placed)
+    assert [a.kind for a in actions] == ["place_ball"] and actions[0].at == pytest.approx(placed)
+    assert game.score == {"blue": 0, "yellow": 0}
+    assert game_rule(game.command, silent=False) == "stop"  # robots keep to the STOP speed meanwhile
+    _played(game, start + 1.0 + PLACEMENT_PAUSE_S, ball=placed)
+    assert game.command == "FORCE_START"
+
+
+def test_a_ball_on_the_line_is_still_in_play():
+    game = Game(FIELD, 60.0, 0.0)
+    start = _kicked_off(game)
+    _played(game, start + 1.0, ball=(4.5, 0.2))     # on the goal line, inside the goal's width
+    _played(game, start + 2.0, ball=(1.0, 3.0))     # on the touch line
+    assert game.command == "NORMAL_START" and game.score == {"blue": 0, "yellow": 0}
+
+
+def test_the_clock_runs_except_in_halt_and_the_game_ends_with_a_stop_then_halt():
+    game = Game(FIELD, 10.0, 0.0)
+    start = _kicked_off(game)
+    left = game.time_left
+    assert left == pytest.approx(10.0 - start, abs=0.03)
+    game.order(start, "HALT")
+    _played(game, start + 5.0)
+    assert game.time_left == pytest.approx(left)
+    game.order(start + 5.0, "FORCE_START")
+    _played(game, start + 5.0 + left + 0.1)
+    assert (game.stage, game.command, game.time_left) == ("POST_GAME", "STOP", 0.0)
+    _played(game, start + 5.0 + left + 3.0)
+    assert game.command == "HALT"
+    with pytest.raises(ValueError, match="the game is over"):
+        game.order(game.last_s, "NORMAL_START")
+
+
+def test_a_persons_command_is_given_at_once_and_replaces_what_the_referee_had_scheduled():
+    game = Game(FIELD, 60.0, 0.0)
+    game.start(0.0)
+    counter = game.counter
+    game.order(0.1, "HALT")
+    assert game.command == "HALT" and game.counter == counter + 1 and game.next_command is None
+    _played(game, 5.0)
+    assert game.command == "HALT"  # the scheduled kickoff was cancelled: the person decides
+    actions = game.order(5.0, "BALL_PLACEMENT_YELLOW", (1.0, -1.0))
+    assert actions == [Action("place_ball", at=(1.0, -1.0))] and game.placement == (1.0, -1.0)
+    actions = game.order(6.0, "PREPARE_KICKOFF_YELLOW")
+    assert Action("kickoff", team="yellow") in actions
+    _played(game, 6.5, in_place=True)
+    assert game.command == "NORMAL_START"
+
+
+@pytest.mark.parametrize("command, placement, reason", [
+    ("PENALTY", None, "unknown referee command 'PENALTY'"),
+    ("BALL_PLACEMENT_BLUE", None, "placement"),
+    ("STOP", (0.0, 0.0), "placement"),
+    ("BALL_PLACEMENT_BLUE", (6.0, 0.0), "outside the field"),
+])
+def test_a_command_that_cannot_be_given_is_refused_with_the_reason_and_changes_nothing(command, placement, reason):
+    game = Game(FIELD, 60.0, 0.0)
+    game.start(0.0)
+    before = (game.command, game.counter)
+    with pytest.raises(ValueError, match=reason):
+        game.order(0.5, command, placement)
+    assert (game.command, game.counter) == before
+
+
+@pytest.mark.parametrize("blue, yellow", [(1, 1), (2, 1), (6, 6), (11, 11)])
+@pytest.mark.parametrize("kicking", ["blue", "yellow"])
+def test_kickoff_places_put_each_team_in_its_own_half_apart_and_only_the_kicker_near_the_ball(blue, yellow, kicking):
+    robots = [RobotRef("blue", i) for i in range(blue)] + [RobotRef("yellow", i) for i in range(yellow)]
+    places = kickoff_places(FIELD, robots, kicking, blue_on_positive_half=False)
+    assert set(places) == set(robots)
+    for ref, (x, y, h) in places.items():
+        own_half = x > 0 if ref.team == "yellow" else x < 0
+        assert own_half and abs(x) < FIELD.length_m / 2 and abs(y) < FIELD.width_m / 2
+        assert math.cos(h) == pytest.approx(1.0 if ref.team == "blue" else -1.0)  # facing the other goal
+    near = [ref for ref, (x, y, _) in places.items() if math.hypot(x, y) < 0.5]  # the centre circle
+    assert len(near) == 1 and near[0].team == kicking
+    spots = list(places.values())
+    gaps = [math.hypot(a[0] - b[0], a[1] - b[1]) for i, a in enumerate(spots) for b in spots[i + 1:]]
+    assert not gaps or min(gaps) > 0.4  # room for two 0.18 m robots and a pass between

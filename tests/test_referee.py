@@ -1,0 +1,119 @@
+"""The referee on a live field: robots obey HALT, STOP and a referee gone silent; a person's commands.
+
+Real processes on 127.0.0.1 (``racbot field``, one ``racbot robot`` a team,
+``racbot referee``); judged in the field's ground truth and the robots'
+states, watched from protocol.md alone (raw Zenoh + msgpack).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+import time
+
+import msgpack
+import pytest
+
+from harness import TIMEOUT_S, Network, Process, Watch
+from racbot.client.api import Field
+
+ROBOTS = [("blue", 0), ("yellow", 0)]
+STOP_SPEED = 1.5
+
+
+@pytest.fixture
+def game():
+    net = Network(ROBOTS, per_team=True)
+    watch = Watch(net.endpoint)
+    referee = Process(["referee", "--manual", "--connect", net.endpoint], "referee: waiting for a command")
+    field = None
+    try:
+        referee.wait_ready()
+        field = Field(connect=net.endpoint)
+        yield net, watch, referee, field
+    finally:
+        if field is not None:
+            field.close()
+        referee.stop()
+        watch.close()
+        net.close()
+
+
+def _rule(watch: Watch, robot: str) -> str | None:
+    return watch.states.get(robot, {}).get("game")
+
+
+def _all_rule(watch: Watch, rule: str, timeout: float = TIMEOUT_S) -> None:
+    watch.wait(lambda: all(_rule(watch, f"{t}/{i}") == rule for t, i in ROBOTS), timeout,
+               f"every robot's state to say game {rule!r}")
+
+
+def test_robots_obey_the_referees_halt_and_stop_and_treat_a_silent_referee_as_stop(game):
+    net, watch, referee, field = game
+    # --manual: the game waits in HALT, and every robot refuses to move.
+    _all_rule(watch, "halt")
+    watch.wait(lambda: all(f"{t}/{i}" in watch.truth and watch.states.get(f"{t}/{i}", {}).get("localized")
+                           for t, i in ROBOTS), what="every robot localized")
+    watch.put("racbot/robot/blue/0/cmd/setPosition", msgpack.packb({"x": 1.0, "y": 0.0, "seq": 11}))
+    rejected = watch.event("blue/0", "rejected", seq=11)
+    assert "HALT is in force" in rejected["reason"]
+
+    # STOP: a move across the field (at 2 m/s otherwise) is planned and driven at the STOP speed.
+    assert field.referee("STOP").accepted
+    _all_rule(watch, "stop")
+    x0, y0, _ = watch.truth["blue/0"]["pose"]
+    target = -x0 if abs(x0) > 2.0 else (3.5 if x0 < 0 else -3.5)
+    since = time.monotonic()
+    watch.put("racbot/robot/blue/0/cmd/setPosition", msgpack.packb({"x": target, "y": y0, "seq": 12}))
+    accepted = watch.event("blue/0", "accepted", seq=12)
+    assert "at most 1.50 m/s: the referee's STOP" in accepted["reason"]
+    watch.event("blue/0", "arrived", seq=12, timeout=2 * TIMEOUT_S)
+    fastest = max(abs(m["vel"][0]) for m in watch.truth_since("blue/0", since))
+    assert 1.0 < fastest <= STOP_SPEED * 1.03, fastest
+
+    # Play on: back across the field; HALT once it is under way.
+    assert field.referee("FORCE_START").accepted
+    _all_rule(watch, "run")
+    watch.put("racbot/robot/blue/0/cmd/setPosition", msgpack.packb({"x": x0, "y": y0, "seq": 13}))
+    watch.event("blue/0", "accepted", seq=13)
+    watch.wait(lambda: watch.speed("blue/0") > 0.8, what="blue/0 under way")
+    # HALT: every robot still within 2 s (the SSL's promise), and it stays still.
+    given = time.monotonic()
+    assert field.referee("HALT").accepted
+    watch.wait(lambda: all(watch.speed(f"{t}/{i}") < 0.01 for t, i in ROBOTS), 2.0 + TIMEOUT_S,
+               "every robot still after the HALT")
+    still_after = time.monotonic() - given
+    halted = watch.event("blue/0", "halted")
+    assert "referee called HALT" in halted["reason"]
+    assert watch.states["blue/0"]["game"] == "halt"
+    print(f"HALT to every robot still: {still_after:.2f} s")
+
+    # Play resumes, then the referee dies: after 1 s of silence every robot obeys it as a STOP.
+    assert field.referee("FORCE_START").accepted
+    _all_rule(watch, "run")
+    referee.proc.send_signal(signal.SIGKILL)
+    _all_rule(watch, "silent")
+    watch.put("racbot/robot/yellow/0/cmd/setVelocity", msgpack.packb({"v": 2.0, "angle": 0.0, "ttl": 0.5, "seq": 14}))
+    accepted = watch.event("yellow/0", "accepted", seq=14)
+    assert "capped at 1.50 m/s" in accepted["reason"] and "silent" in accepted["reason"]
+
+
+def test_racbot_send_referee_gives_a_command_and_prints_the_game_state(game):
+    net, watch, referee, field = game
+    ep = ["--connect", net.endpoint]
+    run = lambda *a: subprocess.run([sys.executable, "-m", "racbot.client.cli", "send", "referee", *a, *ep],  # noqa: E731
+                                    capture_output=True, text=True, timeout=2 * TIMEOUT_S)
+    out = run("STOP")
+    assert out.returncode == 0 and out.stdout.startswith("accepted: STOP given"), (out.stdout, out.stderr)
+    _all_rule(watch, "stop")
+    out = run("BALL_PLACEMENT_BLUE")  # a placement needs --at
+    assert out.returncode == 1 and "placement" in out.stdout, (out.stdout, out.stderr)
+    out = run("state")
+    assert out.returncode == 0, out.stderr
+    state = __import__("json").loads(out.stdout)
+    assert state["command"] == "STOP" and state["stage"] == "NORMAL_FIRST_HALF_PRE" and state["score"] == {"blue": 0, "yellow": 0}
+    referee.stop()
+    out = run("HALT")
+    assert out.returncode == 1 and "no referee answered" in out.stdout

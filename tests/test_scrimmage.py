@@ -1,0 +1,40 @@
+"""``racbot scrimmage`` end to end, shortened: every process starts, plays, obeys the referee and ends."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from harness import TIMEOUT_S
+
+DURATION_S = 30.0
+
+
+def _racbot_processes() -> set[int]:
+    out = subprocess.run(["pgrep", "-f", "racbot.client.cli"], capture_output=True, text=True)
+    return {int(pid) for pid in out.stdout.split()}
+
+
+def test_a_short_scrimmage_plays_a_kickoff_ends_in_a_halt_and_leaves_no_process_behind():
+    before = _racbot_processes()
+    # One a side (the lightest game), and a referee patient with robots slowed by a loaded machine.
+    proc = subprocess.run([sys.executable, "-m", "racbot.client.cli", "scrimmage", "--blue", "1", "--yellow", "1",
+                           "--duration", str(DURATION_S), "--kickoff-wait", str(DURATION_S - 5), "--json"],
+                          capture_output=True, text=True, timeout=DURATION_S + 10 * TIMEOUT_S)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["processes_died"] == 0, summary["died"]
+    assert set(summary["score"]) == {"blue", "yellow"}
+    assert sum(summary["score"].values()) == len(summary["goals"])
+    # The first kickoff was prepared, and the referee placed every robot for it.
+    assert summary["kickoffs"] >= 1 and summary["kickoffs_reached"] >= 1, summary
+    # The game ended in a HALT that left every robot still (ground truth); the time it took is reported.
+    assert summary["halts"] >= 1 and summary["halt_still_max_s"] is not None
+    # Every robot ran its loop and answered its strategy.
+    assert set(summary["robots"]) == {"blue/0", "yellow/0"}
+    for name, robot in summary["robots"].items():
+        assert robot["ticks"] > 0 and robot["ticks_scheduled"] > 0, (name, robot)
+    assert summary["commands_accepted"] > 0
+    assert "score:" not in proc.stdout  # --json: one object, nothing else on stdout
+    assert _racbot_processes() <= before  # every process it started has ended
