@@ -30,7 +30,7 @@ import zenoh
 
 from racbot.client.api import Field
 from racbot.client.game import KICKOFF_MAX_S, Action, Game, kickoff_places
-from racbot.client.values import RobotRef, log
+from racbot.client.values import RobotRef, leave, log
 from racbot.server.config import FieldParams
 from racbot.wire import codec as wire
 from racbot.wire.net import NetConfig, add_net_args, command_publisher, net_from_args, stream_publisher
@@ -59,6 +59,7 @@ class RefereeNode:
         self._clock = clock
         self._period_s = 1.0 / rate_hz
         self._lock = threading.Lock()  # the game: the loop and the query callback
+        self._pub_lock = threading.Lock()
         self.stop = threading.Event()
         self._ball: tuple[float, float, float] | None = None  # (x, y, seen at) of the best ball
         self._places: dict[RobotRef, tuple[float, float, float]] = {}
@@ -116,7 +117,8 @@ class RefereeNode:
         return time.time() - self._clock()
 
     def _publish(self, state: wire.GameState) -> None:
-        self._pub.put(state.encode())
+        with self._pub_lock:  # the loop and a command's answer publish from two threads
+            self._pub.put(state.encode())
 
     def _in_place(self) -> bool:
         places = self._places
@@ -177,18 +179,21 @@ class RefereeNode:
         robots = self.field.robots(timeout=0.5)
         places = kickoff_places(self.game.field, robots, kicking, self.game.blue_on_positive_half)
         self._places = places
-        for ref, (x, y, h) in places.items():
-            outcome = self.field.robot(ref.team, ref.id).set_position(x, y, h)
-            if not outcome.accepted:
-                print(f"referee: {ref} refused its kickoff place: {outcome.reason}", file=sys.stderr)
+        for ref, (x, y, h) in places.items():  # not waiting for each answer: the states say when all are there
+            if self.stop.is_set():
+                return
+            self.field.robot(ref.team, ref.id).send_position(x, y, h)
 
     def close(self) -> None:
+        """Stop taking commands and frames, finish the actions, then undeclare (after :meth:`run` returned)."""
         self.stop.set()
-        self._actions.put(None)
-        self._worker.join(timeout=5.0)
-        self._queryable.undeclare()
+        self._queryable.undeclare()  # no callback publishes after this
         for sub in self._subs:
             sub.undeclare()
+        self._actions.put(None)
+        self._worker.join(timeout=5.0)
+        with self._pub_lock:
+            self._pub.delete()  # a clean end: robots obey no referee again (a dead one leaves its last word)
         self._pub.undeclare()
         self._place_pub.undeclare()
         self.field.close()
@@ -222,8 +227,8 @@ def main(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: node.stop.set())
     print(f"referee: {'waiting for a command' if args.manual else 'the game starts'}; "
           f"{args.duration:g} s of play; commands on {node.keys.referee_command()}", file=sys.stderr, flush=True)
+    thread = threading.Thread(target=node.run, name="racbot-referee", daemon=True)
     try:
-        thread = threading.Thread(target=node.run, name="racbot-referee", daemon=True)
         thread.start()
         while thread.is_alive() and not node.stop.is_set():
             if game.stage == "POST_GAME" and game.command == "HALT":
@@ -233,6 +238,7 @@ def main(args: argparse.Namespace) -> int:
         pass
     finally:
         node.stop.set()
+        thread.join(5.0)  # the loop's last publication done before its publisher goes
         node.close()
     summary = game.summary()
     if args.json:
@@ -241,4 +247,4 @@ def main(args: argparse.Namespace) -> int:
         goals = ", ".join(f"{g['team']} {g['time']:.1f} s" for g in summary["goals"]) or "none"  # type: ignore
         print(f"referee: blue {game.score['blue']} : {game.score['yellow']} yellow; goals: {goals}; "
               f"kickoffs {game.kickoffs} ({game.kickoffs_reached} with every robot in place)")
-    return 0
+    leave(0)

@@ -27,6 +27,7 @@ import zenoh
 
 from racbot.client.api import Field, RobotRef
 from racbot.client.demo import _ROBOTS_PER_PROCESS
+from racbot.client.values import leave
 from racbot.wire import codec as wire
 from racbot.wire.net import free_port
 
@@ -36,7 +37,8 @@ DEFAULT_STRATEGY = str(_EXAMPLES / "strategy_team.py")
 STILL_MPS = 0.01          # a robot slower than this (ground truth) is still
 TOUCH_M = 0.185           # robot centres nearer than this: a collision (two 0.09 m bodies)
 TOUCH_CLEAR_M = 0.2       # ... counted again only once they were this far apart
-_END_GRACE_S = 30.0       # beyond the game's length: the referee's pauses and kickoffs
+_END_GRACE_S = 30.0
+_BEHIND_FRACTION = 0.8    # a robot that ran fewer of its ticks than this fell behind (the summary warns)       # beyond the game's length: the referee's pauses and kickoffs
 
 
 class _Child:
@@ -251,6 +253,7 @@ def main(args: argparse.Namespace) -> int:
     children: list[_Child] = []
     monitor: Monitor | None = None
     field: Field | None = None
+    robot_summary: dict[str, Any] | None = None
     started = time.monotonic()
     try:
         children.append(_Child("field", ["field", "--robots", spec, "--listen", endpoint, "--physics", "mujoco",
@@ -295,6 +298,7 @@ def main(args: argparse.Namespace) -> int:
         halt_end = time.monotonic() + 5.0  # the final HALT: let the robots come to rest before the count
         while monitor._halt_since is not None and time.monotonic() < halt_end and not stop.is_set():
             stop.wait(0.1)
+        robot_summary = monitor.robot_summary()  # the game's window: not the robots' braking at shutdown
     finally:
         died = [c.name for c in children if c.died]
         for child in reversed(children):  # strategies, referee, viewer, robots, then the field
@@ -302,7 +306,8 @@ def main(args: argparse.Namespace) -> int:
                 child.stop(30.0)
             else:
                 child.stop()
-        robot_summary = monitor.robot_summary() if monitor is not None else {}
+        if robot_summary is None:
+            robot_summary = monitor.robot_summary() if monitor is not None else {}
         if monitor is not None:
             monitor.close()
         if field is not None:
@@ -318,7 +323,7 @@ def main(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         _print(summary)
-    return 0 if not died else 1
+    leave(0 if not died else 1)
 
 
 def _referee_summary(children: list[_Child]) -> dict[str, Any]:
@@ -362,6 +367,12 @@ def _print(s: dict[str, Any]) -> None:
           f"collisions: {s['collisions']}")
     print(f"commands: {s['commands_accepted']} accepted, {s['commands_rejected']} rejected; "
           f"processes died: {s['processes_died']} {s['died'] or ''}")
+    behind = [name for name, r in s["robots"].items()
+              if r["ticks_scheduled"] and r["ticks"] < _BEHIND_FRACTION * r["ticks_scheduled"]]
+    if behind:
+        print(f"warning: {len(behind)} of {len(s['robots'])} robots ran fewer than {_BEHIND_FRACTION:.0%} of their "
+              "control ticks: this machine is too busy for this game in real time (fewer robots, or --rate); "
+              "see BENCHMARKS.md, 'The scrimmage'")
     for name, r in s["robots"].items():
         p99 = r.get("lateness_p99_s")
         print(f"  {name}: ticks {r['ticks']}/{r['ticks_scheduled']}, overruns {r['overruns']}, "

@@ -23,6 +23,7 @@ from pathlib import Path
 from types import ModuleType
 
 from racbot.client.api import Field
+from racbot.client.values import leave
 from racbot.wire import codec as wire
 from racbot.wire.net import add_net_args, net_from_args
 
@@ -73,4 +74,4 @@ def main(args: argparse.Namespace) -> int:
         module.play(field, args.team, stop)
     finally:
         field.close()
-    return 0
+    leave(0)

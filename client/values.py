@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import sys
 from dataclasses import dataclass
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable, NamedTuple, NoReturn
 
 from racbot.wire import codec as wire
 
@@ -75,6 +77,23 @@ class RobotRef(NamedTuple):
             raise ValueError(f"a robot is written TEAM/ID, e.g. blue/0, got {text!r}")
         wire.check_robot(team, int(rid))
         return cls(team, int(rid))
+
+
+def leave(code: int) -> NoReturn:
+    """End this process now with ``code``, its work done and its sessions closed.
+
+    Output is flushed, then the interpreter's teardown is skipped: Zenoh's
+    own threads may still be delivering a sample into a Python callback,
+    and a thread caught in Rust code while the interpreter finalizes aborts
+    the process ("FATAL: exception not rethrown", exit -6) after everything
+    was said.  Only for the ends of ``racbot`` commands, never inside a library call.
+    """
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # a closed pipe: nothing more to say
+            pass
+    os._exit(code)
 
 
 def safe_call(callback: Callable[..., Any], *args: Any) -> None:

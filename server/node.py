@@ -208,6 +208,10 @@ class RobotHost:
             print(f"robots: vision callback failed: {exc!r}", file=sys.stderr)
 
     def _on_referee(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:  # the referee ended cleanly: no referee again
+            self.referee = None
+            self.loop.wake.set()
+            return
         try:
             state = wire.GameState.decode(sample.payload.to_bytes())
         except wire.DecodeError:

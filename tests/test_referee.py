@@ -114,6 +114,7 @@ def test_racbot_send_referee_gives_a_command_and_prints_the_game_state(game):
     assert out.returncode == 0, out.stderr
     state = __import__("json").loads(out.stdout)
     assert state["command"] == "STOP" and state["stage"] == "NORMAL_FIRST_HALF_PRE" and state["score"] == {"blue": 0, "yellow": 0}
-    referee.stop()
+    referee.stop()  # a clean end: the robots obey no referee again
+    _all_rule(watch, "none")
     out = run("HALT")
     assert out.returncode == 1 and "no referee answered" in out.stdout

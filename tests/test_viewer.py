@@ -722,6 +722,34 @@ def test_screenshot_shows_a_drawn_field(page, watch, tmp_path):
 
 
 @browser
+def test_the_page_shows_the_referees_game_and_its_halt_button_stops_every_robot(net, page, watch):
+    referee = Process(["referee", "--manual", "--connect", net.endpoint], "referee: waiting for a command")
+    try:
+        referee.wait_ready()
+        game = page.locator("p", has_text="blue")
+        sync_api.expect(page.get_by_text(re.compile(r"HALT · blue 0 : 0 yellow"))).to_be_visible()
+        wait_answer(page, "referee FORCE_START: accepted", after=press(page, "FORCE_START"))
+        watch.wait(lambda: all(watch.states[r].get("game") == "run" for r in (ROBOT, "yellow/0")), what="play on")
+        t0 = time.monotonic()
+        watch.put(f"racbot/robot/{ROBOT}/cmd/setPosition",
+                  wire.encode_set_position(3.5, 0.5, 0.0, seq=int(t0 * 1000) % 2**31, v_max=0.15))
+        watch.wait(lambda: any(abs(s["vel"][0]) > 0.1 for s in watch.truth_since(ROBOT, t0)), what="blue/0 moving")
+        wait_answer(page, "referee HALT: accepted", after=press(page, "HALT"))
+        watch.wait(lambda: all(watch.states[r].get("game") == "halt" for r in (ROBOT, "yellow/0")),
+                   what="every robot obeying the HALT")
+        watch.wait(lambda: all(abs(watch.truth[r]["vel"][0]) < 0.01 for r in (ROBOT, "yellow/0")),
+                   what="every robot still")
+        watch.wait(lambda: any("referee called HALT" in e["reason"] for r, e in watch.events
+                               if r == ROBOT and e["kind"] == "halted"), what="blue/0 halted by the referee")
+        sync_api.expect(game.filter(has_text="HALT · blue 0 : 0 yellow").first).to_be_visible()
+        wait_answer(page, "referee FORCE_START: accepted", after=press(page, "FORCE_START"))
+    finally:
+        referee.stop()  # a clean end: the robots obey no referee again
+    watch.wait(lambda: all(watch.states[r].get("game") == "none" for r in (ROBOT, "yellow/0")),
+               what="no referee once it ended")
+
+
+@browser
 def test_a_robot_that_stops_disappears_from_the_page(net, page, watch):
     assert net.robots[("yellow", 0)].stop() == 0
     table = page.locator("table", has_text="robot")

@@ -251,6 +251,7 @@ class Viewer:
                 rows.append((str(ref), data.state if data is not None else None))
             p.show_table(field_table(rows))
             p.show_sim(tel.sim_alive)
+            p.show_game(self.field.game())
             data = tel.get(selected) if selected is not None else None
             p.show_status(robot_status(data.state, data.truth, tel.events(selected)) if data is not None
                           else "no robot selected")

@@ -83,6 +83,8 @@ class Commands:
         p.halt_robot.on_click(lambda _e: self.halt("robot"))
         p.halt_team.on_click(lambda _e: self.halt("team"))
         p.halt_all.on_click(lambda _e: self.halt("all"))
+        for command, button in (("HALT", p.ref_halt), ("STOP", p.ref_stop), ("FORCE_START", p.ref_start)):
+            button.on_click(lambda _e, command=command: self.referee(command))
         p.block.on_click(lambda _e: self.disturb("block_wheel", side="left", duration=BLOCK_S))
         p.hide.on_click(lambda _e: self.disturb("hide", duration=HIDE_S))
         p.push.on_click(lambda _e: self.push())
@@ -206,6 +208,10 @@ class Commands:
             self._submit(f"{robot.ref} halt", robot.halt)
         else:
             self._send_group(f"halt team {robot.ref.team}", self.field.team(robot.ref.team).halt)
+
+    def referee(self, command: str) -> None:
+        """Give the referee ``command``; its answer (or that no referee answered) is the page's last answer."""
+        self._submit(f"referee {command}", lambda: self.field.referee(command))
 
     def _send_group(self, what: str, send: Callable[[], int]) -> None:
         """A team or field halt: no single answer; each robot's (and any rejection) arrives as its event."""

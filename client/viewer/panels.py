@@ -112,6 +112,16 @@ def robot_status(state: wire.State | None, truth: wire.Truth | None, events: Seq
     return "  \n".join(lines)
 
 
+def game_text(state: wire.GameState | None) -> str:
+    """The referee's state in one line: command, score, clock (or that no referee is heard)."""
+    if state is None:
+        return "referee: not heard (robots play without one; `racbot referee` starts a game)"
+    minutes, seconds = divmod(int(round(state.time_left)), 60)
+    text = (f"**{state.command}** · blue **{state.score[0]}** : **{state.score[1]}** yellow · "
+            f"{minutes}:{seconds:02d} left · {state.stage.lower().replace('_', ' ')}")
+    return text + (f" · next {state.next_command}" if state.next_command else "")
+
+
 def field_table(rows: Sequence[tuple[str, wire.State | None]]) -> str:
     """The robots alive as a markdown table: robot, mode, pose."""
     if not rows:
@@ -168,6 +178,12 @@ class Panels:
         with field_panel.add_tab("Field"):
             self.reset_view = gui.add_button("reset view", hint="every page's camera back to the top view")
             self.table = gui.add_markdown(field_table([]))
+            with gui.add_folder("Referee"):
+                self.game = gui.add_markdown(game_text(None))
+                self.ref_halt = gui.add_button("HALT", color="red",
+                                               hint="the referee's HALT: every robot stops and stays still")
+                self.ref_stop = gui.add_button("STOP", hint="the referee's STOP: every robot at most 1.5 m/s")
+                self.ref_start = gui.add_button("FORCE_START", color="green", hint="play on")
             with gui.add_folder("Simulated field"):
                 self.sim_note = gui.add_markdown("simulated field: not seen")
                 self.block = gui.add_button(f"block left wheel {quantity(BLOCK_S, 's')}")
@@ -214,6 +230,11 @@ class Panels:
     def show_table(self, text: str) -> None:
         if self.table.content != text:
             self.table.content = text
+
+    def show_game(self, state: wire.GameState | None) -> None:
+        text = game_text(state)
+        if self.game.content != text:
+            self.game.content = text
 
     def show_sim(self, alive: bool) -> None:
         text = "simulated field: **running**" if alive else "simulated field: not seen (disturbances need `racbot field`)"
