@@ -47,9 +47,10 @@ import zenoh
 from racbot.wire import codec as wire
 from racbot.wire.net import DEFAULT_ENDPOINT, NetConfig, command_publisher, open_session
 from racbot.client.robot import Robot
-from racbot.client.values import ConfigRefused, Outcome, RobotRef, check_timeout, log, safe_call
+from racbot.client.values import (ConfigRefused, Outcome, Registration, RobotRef, check_timeout, log, registered,
+                                  safe_call)
 
-__all__ = ["ConfigRefused", "Field", "Outcome", "Robot", "RobotRef", "Team", "World"]
+__all__ = ["ConfigRefused", "Field", "Outcome", "Registration", "Robot", "RobotRef", "Team", "World"]
 
 ANSWER_TIMEOUT_S = 2.0
 LIVELINESS_TIMEOUT_S = 1.0
@@ -102,6 +103,7 @@ class Field:
         self._game_sub: Any = None
         self._game_callbacks: list[Callable[[wire.GameState], None]] = []
         self._world_subs: list[Any] = []
+        self._vision_callbacks: list[Callable[[wire.VisionFrame], None]] = []
         self._states: dict[RobotRef, wire.State] = {}
         self._ball: tuple[float, float, float] | None = None
         self._closed = False
@@ -213,7 +215,9 @@ class Field:
                     log.warning("undecodable game state: %s", exc)
                     return
                 self._game = state
-                for callback in list(self._game_callbacks):
+                with self._lock:
+                    callbacks = list(self._game_callbacks)
+                for callback in callbacks:
                     safe_call(callback, state)
 
             self._game_sub = self._session.declare_subscriber(self.keys.referee(), on_sample)
@@ -228,11 +232,22 @@ class Field:
             time.sleep(0.01)
         return self._game
 
-    def on_game(self, callback: Callable[[wire.GameState], None]) -> None:
-        """Call ``callback(state)`` for every game state the referee publishes (on a Zenoh thread)."""
+    def on_game(self, callback: Callable[[wire.GameState], None]) -> Registration:
+        """Call ``callback(state)`` for every game state the referee publishes (on a Zenoh thread; ``.remove()`` stops it)."""
         self._check_open()
-        self._game_callbacks.append(callback)
+        registration = registered(self._lock, self._game_callbacks, callback)
         self._watch_game()
+        return registration
+
+    def on_vision(self, callback: Callable[[wire.VisionFrame], None]) -> Registration:
+        """Call ``callback(frame)`` for every vision frame of every camera (on a Zenoh thread; ``.remove()`` stops it).
+
+        For a strategy that decides once a frame: call :meth:`world` inside it.
+        """
+        self._check_open()
+        registration = registered(self._lock, self._vision_callbacks, callback)
+        self._watch_world()
+        return registration
 
     def referee(self, command: str, placement: tuple[float, float] | None = None,
                 timeout: float = ANSWER_TIMEOUT_S) -> Outcome:
@@ -278,6 +293,10 @@ class Field:
                 if frame.balls:
                     best = max(frame.balls, key=lambda b: b.conf)
                     self._ball = (best.x, best.y, frame.t_capture)
+                with self._lock:
+                    callbacks = list(self._vision_callbacks)
+                for callback in callbacks:
+                    safe_call(callback, frame)
 
             self._world_subs = [self._session.declare_subscriber(self.keys.all_states(), on_state),
                                 self._session.declare_subscriber(self.keys.vision("*"), on_vision)]
@@ -314,8 +333,11 @@ class Field:
                 refs.add(ref)
         return sorted(refs)
 
-    def on_robots(self, callback: Callable[[RobotRef, bool], None]) -> None:
-        """Call ``callback(ref, True)`` for every robot alive now and appearing later, ``(ref, False)`` when one vanishes."""
+    def on_robots(self, callback: Callable[[RobotRef, bool], None]) -> Registration:
+        """Call ``callback(ref, True)`` for every robot alive now and appearing later, ``(ref, False)`` when one vanishes.
+
+        Returns its :class:`Registration`: ``.remove()`` stops it.
+        """
         self._check_open()
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -329,6 +351,14 @@ class Field:
         sub = self._session.liveliness().declare_subscriber(self.keys.all_alive(), on_sample, history=True)
         with self._lock:
             self._subscribers.append(sub)
+
+        def undo() -> None:
+            with self._lock:
+                if sub not in self._subscribers:  # the Field closed it already
+                    return
+                self._subscribers.remove(sub)
+            sub.undeclare()
+        return Registration(undo)
 
     def robot(self, team: str, id: int) -> "Robot":
         """The robot ``team/id`` (one object per robot and Field; it subscribes to its state and events)."""

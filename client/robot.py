@@ -23,7 +23,8 @@ from typing import TYPE_CHECKING, Any, Callable, Mapping
 import zenoh
 
 from racbot.wire import codec as wire
-from racbot.client.values import ConfigRefused, Outcome, RobotRef, check_finite, check_timeout, log, safe_call
+from racbot.client.values import (ConfigRefused, Outcome, Registration, RobotRef, check_finite, check_timeout, log,
+                                  registered, safe_call)
 
 if TYPE_CHECKING:
     from racbot.client.api import Field
@@ -233,15 +234,16 @@ class Robot:
             assert self._state is not None
             return self._state
 
-    def on_state(self, callback: Callable[[wire.State], None]) -> None:
-        """Call ``callback(state)`` for every state received (on a Zenoh thread, 50 Hz; keep it quick)."""
-        with self._lock:
-            self._state_cbs.append(callback)
+    def on_state(self, callback: Callable[[wire.State], None]) -> Registration:
+        """Call ``callback(state)`` for every state received (on a Zenoh thread, 50 Hz; keep it quick).
 
-    def on_event(self, callback: Callable[[wire.Event], None]) -> None:
-        """Call ``callback(event)`` for every event of this robot, from any sender's commands."""
-        with self._lock:
-            self._event_cbs.append(callback)
+        Returns its :class:`Registration`: ``.remove()`` stops it.
+        """
+        return registered(self._lock, self._state_cbs, callback)
+
+    def on_event(self, callback: Callable[[wire.Event], None]) -> Registration:
+        """Call ``callback(event)`` for every event of this robot, from any sender's commands (``.remove()`` stops it)."""
+        return registered(self._lock, self._event_cbs, callback)
 
     # --- commands -------------------------------------------------------------------
 

@@ -12,6 +12,7 @@ import logging
 import math
 import os
 import sys
+import threading
 from dataclasses import dataclass
 from typing import Any, Callable, NamedTuple, NoReturn
 
@@ -77,6 +78,42 @@ class RobotRef(NamedTuple):
             raise ValueError(f"a robot is written TEAM/ID, e.g. blue/0, got {text!r}")
         wire.check_robot(team, int(rid))
         return cls(team, int(rid))
+
+
+class Registration:
+    """A callback given to an ``on_*`` method: :meth:`remove` stops it (idempotent).
+
+    A call already running on a Zenoh thread finishes; none starts after
+    ``remove`` returns.
+    """
+
+    __slots__ = ("_undo", "_lock")
+
+    def __init__(self, undo: Callable[[], None]) -> None:
+        self._undo: Callable[[], None] | None = undo
+        self._lock = threading.Lock()
+
+    def remove(self) -> None:
+        with self._lock:
+            undo, self._undo = self._undo, None
+        if undo is not None:
+            undo()
+
+    @property
+    def active(self) -> bool:
+        return self._undo is not None
+
+
+def registered(lock: threading.Lock, callbacks: list[Any], callback: Any) -> Registration:
+    """Add ``callback`` to ``callbacks`` (guarded by ``lock``); its :class:`Registration` takes it out again."""
+    with lock:
+        callbacks.append(callback)
+
+    def undo() -> None:
+        with lock:
+            if callback in callbacks:
+                callbacks.remove(callback)
+    return Registration(undo)
 
 
 def leave(code: int) -> NoReturn:

@@ -498,3 +498,64 @@ def test_example_runs_and_exits_0(fake: FakeField, name: str) -> None:
     done = subprocess.run([sys.executable, str(EXAMPLES / name), "--connect", fake.endpoint, "--robot", "blue/0"],
                           capture_output=True, text=True, timeout=30)
     assert done.returncode == 0, done.stdout + done.stderr
+
+
+def test_a_removed_callback_is_called_no_more(fake: FakeField, field: Field) -> None:
+    robot = field.robot("blue", 0)
+    kept: queue.SimpleQueue = queue.SimpleQueue()
+    removed: list = []
+    registration = robot.on_state(removed.append)
+    robot.on_state(kept.put)
+    _next_matching(kept, lambda s: True)
+    registration.remove()
+    registration.remove()  # idempotent
+    assert not registration.active
+    count = len(removed)
+    for _ in range(3):  # three more states reach the callback still registered, none the removed one
+        _next_matching(kept, lambda s: True)
+    assert len(removed) == count
+    events: list = []
+    registration = robot.on_event(events.append)
+    registration.remove()
+    kept_events: queue.SimpleQueue = queue.SimpleQueue()
+    robot.on_event(kept_events.put)  # the same dispatch: once it has the halt's answer, the removed one would have too
+    outcome = robot.halt()
+    _next_matching(kept_events, lambda e: e.seq == outcome.seq)
+    assert events == []
+    seen: queue.SimpleQueue = queue.SimpleQueue()
+    registration = field.on_robots(lambda ref, alive: seen.put(ref))
+    _next_matching(seen, lambda ref: ref == RobotRef("blue", 0))
+    registration.remove()
+
+
+def test_the_world_and_a_callback_a_vision_frame_see_the_ball_and_every_robot(fake: FakeField, field: Field) -> None:
+    frames: queue.SimpleQueue = queue.SimpleQueue()
+    registration = field.on_vision(frames.put)
+    assert field.world().ball is None  # nothing seen yet
+    pub = fake.session.declare_publisher(fake.keys.vision(2))
+    try:
+        def send(n: int) -> None:
+            pub.put(wire.VisionFrame(n, 2, time.time() - 0.01, time.time(), (),
+                                     (wire.BallDetection(1.0, -0.5, 0.3), wire.BallDetection(0.25, 0.5, 0.9))).encode())
+        deadline = time.monotonic() + WAIT_S
+        while frames.empty() and time.monotonic() < deadline:  # until the subscription matches
+            send(1)
+            time.sleep(0.02)
+        frame = _next_matching(frames, lambda f: True)
+        assert frame.camera == 2 and len(frame.balls) == 2
+        world = field.world()
+        assert world.ball == (0.25, 0.5)  # the likeliest of the frame's balls
+        deadline = time.monotonic() + WAIT_S
+        while {RobotRef("blue", 0), RobotRef("yellow", 1)} - set(field.world().robots) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert {RobotRef("blue", 0), RobotRef("yellow", 1)} <= set(field.world().robots)
+        registration.remove()
+        while not frames.empty():
+            frames.get()
+        later: queue.SimpleQueue = queue.SimpleQueue()
+        field.on_vision(later.put)  # the same dispatch: once it has frame 2, the removed one would have too
+        send(2)
+        _next_matching(later, lambda f: f.frame == 2)
+        assert frames.empty()
+    finally:
+        pub.undeclare()
