@@ -257,7 +257,7 @@ def main(args: argparse.Namespace) -> int:
     started = time.monotonic()
     try:
         children.append(_Child("field", ["field", "--robots", spec, "--listen", endpoint, "--physics", "mujoco",
-                                         "--ball", "--seed", str(args.seed)], "field: "))
+                                         "--ball", "--cameras", "4", "--seed", str(args.seed)], "field: "))
         if (failed := _wait_ready(children, stop)) is not None:
             return _failed(failed, stop)
         rate = [] if args.rate is None else ["--rate", str(args.rate)]

@@ -43,6 +43,8 @@ import numpy as np
 from racbot.server.geometry import Pose, VisionPose, wrap_angle
 from racbot.server.config import ConfigError
 
+# The four cameras' quadrants, by the signs of x and y: camera, camera + 1, ... in this order.
+_QUADRANTS = ((1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0))
 # Slack when comparing a capture instant with ``now_s``: a runner that
 # accumulates ``now_s += 0.001`` still captures on the step it means.
 _TIME_EPS_S = 1e-9
@@ -61,7 +63,12 @@ class CameraParams:
     outlier_probability: float = 0.003  # per detection: a position jump
     outlier_min_m: float = 0.05
     outlier_max_m: float = 0.30
-    camera: int = 0  # camera id stamped on every frame
+    camera: int = 0  # camera id stamped on every frame (of the first camera, with several)
+    # SSL-Vision's fields are seen by several cameras: 1 (the whole field), or 4, one a quadrant
+    # (x >= 0 / < 0, y >= 0 / < 0, ids camera .. camera + 3), each seeing this far past the centre
+    # lines into its neighbours' quadrants (robots there appear in two or four frames).
+    cameras: int = 1
+    overlap_m: float = 0.3
 
     def __post_init__(self) -> None:
         name = type(self).__name__
@@ -83,6 +90,10 @@ class CameraParams:
             )
         if not isinstance(self.camera, int) or self.camera < 0:
             raise ConfigError(f"{name}.camera must be an integer >= 0, got {self.camera!r}")
+        if self.cameras not in (1, 4):
+            raise ConfigError(f"{name}.cameras must be 1 or 4, got {self.cameras!r}")
+        if self.overlap_m < 0:
+            raise ConfigError(f"{name}.overlap_m must be >= 0, got {self.overlap_m!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,7 +150,7 @@ class Camera:
         self._rng = np.random.default_rng(seed)
         self._next_k: int | None = None  # None until the first step
         self._last_now_s = -math.inf
-        self._in_flight: list[tuple[float, int, CameraFrame]] = []
+        self._in_flight: list[tuple[float, int, int, CameraFrame]] = []  # (arrival, k, camera, frame)
         self._occlusions: dict[Hashable, list[tuple[float, float]]] = {}
         self._captured = self._dropped = self._detections = self._outliers = self._occluded = 0
 
@@ -190,6 +201,20 @@ class Camera:
 
     def _capture(self, k: int, t_capture_s: float, true_poses: Mapping[Hashable, Pose],
                  ball: tuple[float, float] | None = None) -> None:
+        if self.params.cameras == 1:
+            self._capture_one(k, t_capture_s, true_poses, ball, self.params.camera)
+            return
+        # Four cameras, one a quadrant and a margin: the first's draws come first, as a lone camera's do.
+        margin = self.params.overlap_m
+        for i, (sx, sy) in enumerate(_QUADRANTS):
+            def seen(x: float, y: float) -> bool:
+                return x * sx >= -margin and y * sy >= -margin
+            poses = {key: pose for key, pose in true_poses.items() if seen(pose.x, pose.y)}
+            self._capture_one(k, t_capture_s, poses, ball if ball is not None and seen(*ball) else None,
+                              self.params.camera + i, count=i == 0)
+
+    def _capture_one(self, k: int, t_capture_s: float, true_poses: Mapping[Hashable, Pose],
+                     ball: tuple[float, float] | None, camera_id: int, count: bool = True) -> None:
         p = self.params
         n = len(true_poses)
         # Fixed draw order per capture, whatever is dropped or occluded:
@@ -199,7 +224,7 @@ class Camera:
         jitter_n = self._rng.standard_normal()
         normals = self._rng.standard_normal((n, 3)).tolist()
         uniforms = self._rng.random((n, 3)).tolist()
-        self._captured += 1
+        self._captured += count  # capture instants, not frames
         if drop_u < p.drop_probability:
             self._dropped += 1
             return
@@ -229,14 +254,14 @@ class Camera:
         if ball is not None:  # drawn after the robots': a field without a ball sees what it always did
             bx, by = self._rng.standard_normal(2).tolist()
             balls = ((ball[0] + p.sigma_m * bx, ball[1] + p.sigma_m * by),)
-        frame = CameraFrame(k, p.camera, t_capture_s, t_capture_s + delay_s, tuple(detections), balls)
-        heapq.heappush(self._in_flight, (frame.t_arrival_s, k, frame))
+        frame = CameraFrame(k, camera_id, t_capture_s, t_capture_s + delay_s, tuple(detections), balls)
+        heapq.heappush(self._in_flight, (frame.t_arrival_s, k, camera_id, frame))
 
     def arrived(self, now_s: float) -> list[CameraFrame]:
         """Pop every frame with ``t_arrival_s <= now_s``, earliest arrival first."""
         out: list[CameraFrame] = []
         while self._in_flight and self._in_flight[0][0] <= now_s:
-            out.append(heapq.heappop(self._in_flight)[2])
+            out.append(heapq.heappop(self._in_flight)[3])
         return out
 
     def in_flight(self) -> int:

@@ -73,9 +73,11 @@ class FieldNode:
                  camera_params: CameraParams | None = None, robot_params: RobotParams | None = None,
                  poses: Mapping[RobotKey, Pose] | None = None, wake_period_s: float = 0.002,
                  truth_rate_hz: float = 50.0, disturb_queue: int = 64, torque_timeout_s: float = TORQUE_TIMEOUT_S,
-                 physics: str = "ideal", mjcf: str | None = None, ball: bool = False,
+                 physics: str = "ideal", mjcf: str | None = None, ball: bool = False, cameras: int | None = None,
                  clock: Callable[[], float] = time.time) -> None:
         camera = dataclasses.replace(camera_params or CameraParams(), rate_hz=vision_rate_hz)
+        if cameras is not None:
+            camera = dataclasses.replace(camera, cameras=cameras)
         if vision_latency_s is not None:
             camera = dataclasses.replace(camera, latency_s=vision_latency_s)
         if vision_noise_m is not None:
@@ -122,7 +124,8 @@ class FieldNode:
                                   for key in self.robots}
             self._truth_pubs = {key: stream_publisher(self.session, k.sim_truth(*key), realtime=True)
                                 for key in self.robots}
-            self._vision_pub = stream_publisher(self.session, k.vision(camera.camera), realtime=True)
+            self._vision_pubs = {c: stream_publisher(self.session, k.vision(c), realtime=True)
+                                 for c in range(camera.camera, camera.camera + camera.cameras)}
             self._ball_pub = None
             if ball:
                 self._ball_pub = stream_publisher(self.session, k.sim_ball_truth(), realtime=True)
@@ -213,7 +216,7 @@ class FieldNode:
                 pub.put(wire.Encoder(t_sim, left, right, sim.kicked(key), self._driving[key]).encode())
             frames = sim.arrived_frames(now_s)
             for f in frames:
-                self._vision_pub.put(wire.VisionFrame(
+                self._vision_pubs[f.camera].put(wire.VisionFrame(
                     f.frame, f.camera, self.t0_unix + f.t_capture_s, now_unix,
                     tuple(wire.Detection(d.key[0], d.key[1], d.x, d.y, d.h, 1.0) for d in f.detections),
                     tuple(wire.BallDetection(x, y, 1.0) for x, y in f.balls),
@@ -278,7 +281,7 @@ class FieldNode:
         if self.session.is_closed():
             return
         for entity in [*self._subs, *self._encoder_pubs.values(), *self._truth_pubs.values(),
-                       self._vision_pub, self._token, *([self._ball_pub] if self._ball_pub else [])]:
+                       *self._vision_pubs.values(), self._token, *([self._ball_pub] if self._ball_pub else [])]:
             try:
                 entity.undeclare()
             except Exception:  # already gone with the session: nothing left to release
@@ -300,6 +303,9 @@ def add_field_args(p: argparse.ArgumentParser) -> None:
                    help="robots to simulate, e.g. blue:0-2,yellow:0 (teams blue, yellow; ids 0-15)")
     p.add_argument("--seed", type=int, default=0, help="random seed of the camera and the bodies (default 0)")
     p.add_argument("--vision-rate", type=float, default=60.0, metavar="HZ", help="camera frame rate (default 60)")
+    p.add_argument("--cameras", type=int, choices=(1, 4), default=1,
+                   help="cameras watching the field: 1, or 4 with overlapping quadrants as SSL-Vision's (ids 0-3 on "
+                        "vision/0 ... vision/3; a robot near a centre line is in two frames, near the centre in four)")
     p.add_argument("--vision-latency", type=float, default=None, metavar="S",
                    help=f"capture-to-arrival delay (default {CameraParams().latency_s})")
     p.add_argument("--vision-noise", type=float, default=None, metavar="M",
@@ -343,7 +349,7 @@ def main(args: argparse.Namespace) -> int:
         node = FieldNode(net, robots, seed=args.seed, vision_rate_hz=args.vision_rate,
                          vision_latency_s=args.vision_latency, vision_noise_m=args.vision_noise,
                          torque_timeout_s=args.torque_timeout, physics=args.physics, mjcf=mjcf,
-                         ball=args.ball)
+                         ball=args.ball, cameras=args.cameras)
     except ValueError as exc:  # includes ConfigError
         print(f"racbot field: {exc}", file=sys.stderr)
         return 2

@@ -238,3 +238,29 @@ def test_invalid_occlusion_window_is_rejected():
         camera.occlude("r", 2.0, 1.0)
     with pytest.raises(ValueError, match="finite"):
         camera.occlude("r", 0.0, math.inf)
+
+
+def test_four_cameras_see_their_quadrants_and_a_robot_near_a_centre_line_twice():
+    import dataclasses
+    camera = Camera(dataclasses.replace(EXACT, cameras=4, overlap_m=0.3, camera=0), seed=3)
+    poses = {"ne": Pose(2.0, 1.0, 0.0),        # +x +y only: camera 0
+             "centre": Pose(0.1, -0.1, 0.5),   # within the overlap of all four
+             "west": Pose(-2.0, 0.2, 1.0)}     # -x, near y = 0: cameras 1 (-x +y) and 2 (-x -y)
+    camera.step(0.0, poses, ball=(-1.0, -1.0))
+    frames = camera.arrived(math.inf)
+    assert sorted(f.camera for f in frames) == [0, 1, 2, 3] and {f.frame for f in frames} == {0}
+    seen = {f.camera: {d.key for d in f.detections} for f in frames}
+    assert seen == {0: {"ne", "centre"}, 1: {"centre", "west"}, 2: {"centre", "west"}, 3: {"centre"}}
+    assert [f.camera for f in frames if f.balls] == [2]  # the ball at (-1, -1): camera 2's quadrant only
+    for f in frames:  # every camera sees a robot where it is (noise off here), stamped at the same capture
+        assert f.t_capture_s == 0.0
+        for d in f.detections:
+            assert (d.x, d.y) == (poses[d.key].x, poses[d.key].y)
+    assert camera.stats.frames_captured == 1  # capture instants, not frames
+
+
+def test_a_field_is_seen_by_one_camera_or_four():
+    with pytest.raises(Exception, match="cameras must be 1 or 4"):
+        CameraParams(cameras=2)
+    with pytest.raises(Exception, match="overlap_m must be >= 0"):
+        CameraParams(cameras=4, overlap_m=-0.1)

@@ -372,3 +372,41 @@ def test_the_field_applies_a_torque_for_its_hold_then_coasts_then_brakes():
         assert node._driving[B0] == 1240.0
     finally:
         node.close()
+
+
+def test_a_field_with_four_cameras_publishes_each_on_its_key_and_its_robots_drive_on_them():
+    import msgpack
+
+    from harness import Network, Watch
+
+    net = Network([("blue", 0)], extra_field_args=["--cameras", "4"])
+    watch = Watch(net.endpoint)
+    seen: dict[int, set[str]] = {}
+    mislabelled: list[tuple[str, int]] = []  # a frame whose camera field is not its key's
+    cond = threading.Condition()
+
+    def on_frame(sample) -> None:
+        frame = msgpack.unpackb(sample.payload.to_bytes())
+        camera = int(str(sample.key_expr).rsplit("/", 1)[1])
+        with cond:
+            seen.setdefault(camera, set()).update(f"{d['team']}/{d['id']}" for d in frame["robots"])
+            if frame["camera"] != camera:
+                mislabelled.append((str(sample.key_expr), frame["camera"]))
+            cond.notify_all()
+    sub = watch.session.declare_subscriber("racbot/vision/*", on_frame)
+    try:
+        watch.wait(lambda: watch.states.get("blue/0", {}).get("localized"), what="blue/0 localized")
+        # blue/0 starts at (-1.5, 0): on the y = 0 line, in the -x cameras' overlap (ids 1 and 2).
+        with cond:
+            assert cond.wait_for(lambda: {1, 2} <= {c for c, robots in seen.items() if "blue/0" in robots}, 30.0), seen
+        watch.put("racbot/robot/blue/0/cmd/setPosition", msgpack.packb({"x": 1.5, "y": 1.0, "seq": 5}))
+        watch.event("blue/0", "arrived", seq=5, timeout=60.0)  # across the centre, seen by all four on the way
+        with cond:
+            assert cond.wait_for(lambda: 0 in seen and "blue/0" in seen[0], 30.0), seen
+            assert set(seen) == {0, 1, 2, 3}
+        watch.wait(lambda: watch.at_rest_at("blue/0", 1.5, 1.0), what="blue/0 at rest at its goal")
+        assert not mislabelled, mislabelled[:3]
+    finally:
+        sub.undeclare()
+        watch.close()
+        net.close()

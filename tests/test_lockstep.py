@@ -1,5 +1,6 @@
 """Lockstep runs: the estimator against a noiseless simulator, determinism, the loop closed."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -132,3 +133,20 @@ def test_a_loop_delayed_past_its_design_is_slowed_and_still_comes_to_rest():
         assert np.abs(tr["w"][rest]).max() < 0.1, physics
         assert np.hypot(tr["x"][rest] - 0.5, tr["y"][rest] - 0.3).max() < 0.01, physics
         assert 0.4 < sim.controller.gain_scale < 1.0, physics
+
+
+def test_a_robot_crossing_four_cameras_quadrants_fuses_every_camera_and_arrives():
+    # From the -x -y quadrant across the centre (seen by all four cameras there) to the +x +y one.
+    cameras = dataclasses.replace(CameraParams(), cameras=4)
+    sim = Lockstep(CFG, Pose(-1.0, -0.6, 0.5), camera_params=cameras, seed=4)
+    sim.schedule(0.1, SetPosition(1.0, 0.6, 0.0, seq=3))
+    tr = sim.run(6.0)
+    assert [e.kind for e in tr.events] == ["accepted", "arrived"], tr.events
+    assert math.hypot(tr["x"][-1] - 1.0, tr["y"][-1] - 0.6) < 0.005
+    sel = tr["t"] > 0.3
+    err = np.hypot(tr["est_x"][sel] - tr["x"][sel], tr["est_y"][sel] - tr["y"][sel])
+    assert err.max() < 0.01  # two or four sightings of one capture fuse as independent measurements
+    gating = sim.controller.estimator.stats
+    # More frames applied than the 360 capture instants (one camera, less its 1 % of drops, applies fewer):
+    # crossing the overlaps it was seen twice or four times a capture, and none counted out of order.
+    assert gating.frames_applied > 60 * 6.0 and gating.out_of_order == 0, gating
