@@ -371,6 +371,7 @@ class Controller:
         self.limiter.v_limit = self._speed_limit()
         mode = self.mode
         if rule == "halt":
+            self.kicker.stop()  # in every mode: an idle robot's armed kick would still fire under HALT
             if mode is _POSITION or mode is _VELOCITY:
                 self.mode = _HALTING
                 self._active_seq, self._active_name = None, "halt"

@@ -192,6 +192,18 @@ def test_a_fault_disarms_the_kicker():
     assert out.snapshot.mode is Mode.FAULT and out.kick is None and not out.dribble and out.brake
 
 
+def test_the_referees_halt_disarms_the_kicker_of_a_robot_that_is_not_moving():
+    rig = Rig()
+    out, _ = rig.tick(Kick(3.0, 5.0, seq=1), Dribble(True, seq=2))  # idle: nothing to brake
+    assert out.snapshot.mode is Mode.IDLE and out.kick is not None and out.dribble
+    rig.ctrl.obey("halt")
+    out, _ = rig.tick()
+    assert out.snapshot.mode is Mode.IDLE and out.kick is None and not out.dribble
+    out, events = rig.tick(Kick(3.0, 5.0, seq=3), Dribble(True, seq=4), Dribble(False, seq=5))
+    assert [e[:2] for e in events] == [("rejected", 3), ("rejected", 4), ("accepted", 5)]  # switching off is fine
+    assert "the referee's HALT is in force" in events[0][2] and out.kick is None
+
+
 # --- end to end, in lockstep on the MuJoCo field --------------------------------------------
 
 def test_a_robot_driving_onto_the_ball_with_its_kicker_armed_kicks_it_at_the_speed_asked():
