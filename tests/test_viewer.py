@@ -262,6 +262,34 @@ def test_the_ball_appears_where_the_field_says_it_is_once_it_has_one():
         server.stop()
 
 
+def test_every_cameras_coverage_is_what_it_has_reported_and_drawn_once_two_cameras_are_seen():
+    import viser
+
+    from racbot.client.viewer.model import Telemetry
+    from racbot.client.viewer.scene import draw_coverage
+
+    def frame(camera: int, *points: tuple[float, float], ball: tuple[float, float] | None = None) -> wire.VisionFrame:
+        robots = tuple(wire.Detection("blue", i, x, y, 0.0) for i, (x, y) in enumerate(points))
+        return wire.VisionFrame(1, camera, 1.0, 1.04, robots, () if ball is None else (wire.BallDetection(*ball),))
+
+    tel = Telemetry()
+    tel.add_frame(frame(0, (1.0, 0.5), (3.0, 2.0)))
+    tel.add_frame(frame(0, (0.2, 1.0), ball=(-0.1, 0.3)))
+    assert tel.coverage == {0: (-0.1, 0.3, 3.0, 2.0)}  # the bounds of every robot and ball it reported
+    n = tel.coverage_n
+    tel.add_frame(frame(0, (1.0, 1.0)))  # inside: no change, nothing to redraw
+    assert tel.coverage_n == n
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        draw_coverage(server.scene, tel.coverage)
+        assert server.scene.get_handle_by_name("/cameras/0") is None  # one camera: nothing to tell apart
+        tel.add_frame(frame(1, (-2.0, 1.0)))
+        draw_coverage(server.scene, tel.coverage)
+        assert all(server.scene.get_handle_by_name(f"/cameras/{c}") is not None for c in (0, 1))
+    finally:
+        server.stop()
+
+
 def test_replays_follow_the_lockstep_scenarios():
     from racbot.client.viewer.replay import REPLAYS
 

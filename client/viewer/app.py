@@ -39,7 +39,8 @@ from racbot.client.viewer.options import DEFAULT_PORT, DEFAULT_RENDER_HZ, claim_
 from racbot.client.viewer.commands import Commands
 from racbot.client.viewer.model import Telemetry
 from racbot.client.viewer.panels import Panels, field_table, robot_status
-from racbot.client.viewer.scene import BallGlyph, FieldGeometry, RobotGlyph, configure_camera, draw_field
+from racbot.client.viewer.scene import (BallGlyph, FieldGeometry, RobotGlyph, configure_camera, draw_coverage,
+                                        draw_field)
 
 log = logging.getLogger("racbot.viewer")
 
@@ -93,6 +94,7 @@ class Viewer:
         self._alive_n = -1
         self._ball: BallGlyph | None = None
         self._ball_n = 0
+        self._coverage_n = 0
         self._answer_n = 0
         self._replay_n = -1
         self._due = {"dots": 0.0, "track": 0.0, "panel": 0.0, "plot": 0.0}
@@ -225,6 +227,11 @@ class Viewer:
             if track_due and data.replay_track_n != seen["replay_track"]:
                 seen["replay_track"] = data.replay_track_n
                 glyph.update_replay_track(tel.replay_track(ref))
+        if track_due and tel.coverage_n != self._coverage_n:
+            self._coverage_n = tel.coverage_n
+            with tel.lock:
+                coverage = dict(tel.coverage)
+            draw_coverage(self.server.scene, coverage)
         if tel.ball_n != self._ball_n and tel.ball is not None:
             self._ball_n = tel.ball_n
             if self._ball is None:

@@ -102,6 +102,9 @@ class Telemetry:
         self.replay_n = 0
         self.ball: wire.BallTruth | None = None  # the simulated ball, on a field that has one
         self.ball_n = 0
+        # Each camera's coverage as seen: the bounds (x0, y0, x1, y1) of everything it has reported.
+        self.coverage: dict[int, tuple[float, float, float, float]] = {}
+        self.coverage_n = 0
         # Rejections seen on event keys wait ``reject_grace_s`` (longer than a
         # command's answer timeout): if one of this viewer's commands had that
         # seq, its Outcome already said so and the event is not repeated.
@@ -167,6 +170,15 @@ class Telemetry:
                 data = self._robot(RobotRef(d.team, d.id))
                 data.dots.append((d.x, d.y))
                 data.dots_n += 1
+            points = [(d.x, d.y) for d in frame.robots] + [(b.x, b.y) for b in frame.balls]
+            if points:
+                xs, ys = [p[0] for p in points], [p[1] for p in points]
+                old = self.coverage.get(frame.camera)
+                new = (min(xs), min(ys), max(xs), max(ys)) if old is None else \
+                    (min(old[0], *xs), min(old[1], *ys), max(old[2], *xs), max(old[3], *ys))
+                if new != old:
+                    self.coverage[frame.camera] = new
+                    self.coverage_n += 1
 
     def add_event(self, ref: RobotRef, event: wire.Event) -> None:
         with self.lock:

@@ -245,6 +245,20 @@ BALL_RADIUS_M = 0.0215
 BALL_RGB = (255, 120, 0)  # an orange golf ball
 
 
+CAMERA_RGB = ((255, 212, 59), (116, 192, 252), (255, 135, 135), (140, 233, 154))  # a colour a camera id, cycled
+
+
+def draw_coverage(scene: viser.SceneApi, coverage: dict[int, tuple[float, float, float, float]]) -> None:
+    """Each camera's coverage as seen (the bounds of what it reported), once the field has two or more."""
+    if len(coverage) < 2:
+        return
+    for camera, (x0, y0, x1, y1) in sorted(coverage.items()):
+        inset = 0.01 * (camera % 4)  # overlapping outlines stay apart
+        scene.add_line_segments(f"/cameras/{camera}", _segments(rect(x0 - inset, y0 - inset, x1 + inset, y1 + inset),
+                                                                 closed=True),
+                                CAMERA_RGB[camera % len(CAMERA_RGB)], thickness=0.01, position=(0.0, 0.0, _Z_LINES))
+
+
 class BallGlyph:
     """The simulated ball (its ground truth): shown from its first sample on."""
 
