@@ -50,7 +50,8 @@ class _Renewal:
     """Re-sends one setVelocity every ttl/3 on a daemon thread until stopped."""
 
     def __init__(self, robot: "Robot", v: float, angle: float, ttl_s: float, seq: int) -> None:
-        self.robot, self.v, self.angle, self.ttl_s = robot, v, angle, ttl_s
+        self.robot, self.ttl_s = robot, ttl_s
+        self.vector = (v, angle)  # replaced whole by retarget(): the thread reads one tuple
         self.period_s = ttl_s / RENEWALS_PER_TTL
         self.t0 = time.monotonic()
         self.reason: str | None = None
@@ -76,6 +77,12 @@ class _Renewal:
             self.stop(f"superseded by {event.command or 'a command'} seq={event.seq}")
         elif event.kind == "fault":
             self.stop(f"fault: {event.reason}")
+
+    def retarget(self, v: float, angle: float, seq: int) -> None:
+        """Renew ``(v, angle)`` from now on; ``seq`` (its first send, made by the caller) counts as ours."""
+        with self._lock:
+            self._seqs.append(seq)
+        self.vector = (v, angle)
 
     def stop(self, reason: str) -> None:
         if not self._stop.is_set():
@@ -110,7 +117,8 @@ class _Renewal:
                 seq = robot.field.next_seq()
                 with self._lock:
                     self._seqs.append(seq)
-                robot.field._put(key, wire.encode_set_velocity(self.v, self.angle, seq=seq, ttl=self.ttl_s),
+                v, angle = self.vector
+                robot.field._put(key, wire.encode_set_velocity(v, angle, seq=seq, ttl=self.ttl_s),
                                  time.monotonic() + self.period_s)
                 # After a stall, resume the schedule from now rather than sending a burst.
                 k = max(k + 1, math.floor((time.monotonic() - self.t0) / self.period_s) + 1)
@@ -330,11 +338,24 @@ class Robot:
         from another sender, two ttls (at least 3 s) without an answer (cut
         off: the robot has braked), or :meth:`Field.close`;
         without, the robot brakes after ``ttl``.  Returns the first send's answer.
+        Called again while its renewal runs (same ``ttl``), the new vector replaces
+        the renewed one in place: one send, no thread stopped or started (a
+        strategy may call it every frame).
         """
         check_finite(v=v, angle=angle)
         check_timeout("ttl", ttl)
         if ttl > wire.MAX_TTL_S:
             raise ValueError(f"ttl must be at most {wire.MAX_TTL_S} s, got {ttl!r}")
+        with self._lock:
+            running = self._renewal
+        if renew and running is not None and running.running and running.ttl_s == float(ttl):
+            # Streaming: the running renewal takes the new vector in place (no thread stopped or started).
+            seq = self.field.next_seq()
+            running.retarget(float(v), float(angle), seq)
+            outcome = self._exchange("setVelocity", seq, wire.encode_set_velocity(v, angle, seq=seq, ttl=ttl))
+            if not outcome.accepted:
+                self._stop_renewal("not accepted", join=False, only=running)
+            return outcome
         self._stop_renewal("setVelocity", join=True)
         seq = self.field.next_seq()
         renewal = _Renewal(self, float(v), float(angle), float(ttl), seq) if renew else None

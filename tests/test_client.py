@@ -298,6 +298,24 @@ def test_renewal_repeats_set_velocity_until_cancelled(fake: FakeField, field: Fi
     assert seqs[0] == outcome.seq and len(set(seqs)) == len(seqs)
 
 
+def test_a_new_vector_streamed_to_a_renewing_robot_replaces_it_in_place(fake: FakeField, field: Field) -> None:
+    robot = field.robot("blue", 0)
+    ttl = 0.3
+    assert robot.set_velocity(0.5, 0.0, ttl=ttl).accepted
+    threads = [t for t in threading.enumerate() if t.name == "racbot-renew-blue/0"]
+    assert len(threads) == 1
+    for k in range(1, 6):  # a strategy streaming at its frame rate: each call answered, no thread started
+        outcome = robot.set_velocity(0.5 + 0.1 * k, 0.2 * k, ttl=ttl)
+        assert outcome.accepted and robot.renewing
+    assert [t for t in threading.enumerate() if t.name == "racbot-renew-blue/0"] == threads
+    last = outcome.seq
+    # The renewals after the last call carry its vector, with fresh seqs.
+    fake.blue.wait_for(lambda: any(cmd.seq not in (None, last) and cmd.v == 1.0 and cmd.seq > last
+                                   for _k, n, cmd, _t in fake.blue.received if n == "setVelocity"))
+    robot.cancel_velocity()
+    assert not robot.renewing
+
+
 def test_renewal_stops_when_another_sender_takes_over(fake: FakeField, field: Field) -> None:
     robot = field.robot("blue", 0)
     took_over = threading.Event()
