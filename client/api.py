@@ -209,6 +209,9 @@ class Field:
                 return
 
             def on_sample(sample: zenoh.Sample) -> None:
+                if sample.kind == zenoh.SampleKind.DELETE:  # the referee ended cleanly: none now
+                    self._game = None
+                    return
                 try:
                     state = wire.GameState.decode(sample.payload.to_bytes())
                 except wire.DecodeError as exc:
@@ -224,7 +227,7 @@ class Field:
             self._subscribers.append(self._game_sub)
 
     def game(self, timeout: float = 0.0) -> wire.GameState | None:
-        """The referee's latest game state, or None when none was heard (waits up to ``timeout`` s for one)."""
+        """The referee's latest game state, or None when none is heard (none yet, or it ended) (waits up to ``timeout`` s)."""
         self._check_open()
         self._watch_game()
         deadline = time.monotonic() + max(0.0, timeout)

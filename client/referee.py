@@ -31,7 +31,7 @@ import zenoh
 from racbot.client.api import Field
 from racbot.client.game import KICKOFF_MAX_S, Action, Game, kickoff_places
 from racbot.client.values import RobotRef, leave, log
-from racbot.server.config import FieldParams
+from racbot.server.config import DIVISIONS
 from racbot.wire import codec as wire
 from racbot.wire.net import NetConfig, add_net_args, command_publisher, net_from_args, stream_publisher
 
@@ -193,7 +193,10 @@ class RefereeNode:
         self._actions.put(None)
         self._worker.join(timeout=5.0)
         with self._pub_lock:
-            self._pub.delete()  # a clean end: robots obey no referee again (a dead one leaves its last word)
+            # A clean end: robots obey no referee again (a dead one leaves its last word).  Reliable and
+            # blocking, unlike the state stream: this one sample must not be dropped under congestion.
+            self.field.session.delete(self.keys.referee(), congestion_control=zenoh.CongestionControl.BLOCK,
+                                      priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
         self._pub.undeclare()
         self._place_pub.undeclare()
         self.field.close()
@@ -205,6 +208,8 @@ def add_referee_args(p: argparse.ArgumentParser) -> None:
     add_net_args(p)
     p.add_argument("--duration", type=float, default=600.0, metavar="S",
                    help="the game's length in seconds of play (default 600; the clock stops during HALT)")
+    p.add_argument("--division", choices=tuple(DIVISIONS), default="B",
+                   help="the SSL field: A (12 x 9 m, goals 1.8 m) or B (9 x 6 m, goals 1 m; the default)")
     p.add_argument("--kickoff-wait", type=float, default=KICKOFF_MAX_S, metavar="S",
                    help=f"start a kickoff after S seconds even if robots are not in place (default {KICKOFF_MAX_S:g})")
     p.add_argument("--blue-positive", action="store_true", help="blue defends the goal at +x (default: yellow)")
@@ -217,7 +222,7 @@ def main(args: argparse.Namespace) -> int:
     if not (args.duration > 0 and args.kickoff_wait > 0):
         print("racbot referee: --duration and --kickoff-wait must be > 0 s", file=sys.stderr)
         return 2
-    game = Game(FieldParams(), args.duration, time.monotonic(), blue_on_positive_half=args.blue_positive,
+    game = Game(DIVISIONS[args.division], args.duration, time.monotonic(), blue_on_positive_half=args.blue_positive,
                 kickoff_max_s=args.kickoff_wait)
     try:
         node = RefereeNode(net_from_args(args), game, auto_start=not args.manual)

@@ -196,8 +196,10 @@ class Monitor:
 
 
 def add_scrimmage_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--blue", type=int, default=6, metavar="N", help="robots of the blue team (default 6)")
-    p.add_argument("--yellow", type=int, default=6, metavar="N", help="robots of the yellow team (default 6)")
+    p.add_argument("--division", choices=("A", "B"), default="B",
+                   help="the SSL field: B (9 x 6 m, six a side; the default) or A (12 x 9 m, eleven a side)")
+    p.add_argument("--blue", type=int, default=None, metavar="N", help="robots of the blue team (default 6; 11 on A)")
+    p.add_argument("--yellow", type=int, default=None, metavar="N", help="robots of the yellow team (default 6; 11 on A)")
     p.add_argument("--strategy-blue", default=DEFAULT_STRATEGY, metavar="MODULE",
                    help="blue's strategy: a module name or .py file with play(field, team, stop) "
                         "(default examples/strategy_team.py)")
@@ -237,6 +239,9 @@ def _wait_ready(children: list[_Child], stop: threading.Event) -> _Child | None:
 
 
 def main(args: argparse.Namespace) -> int:
+    side = 11 if args.division == "A" else 6
+    args.blue = side if args.blue is None else args.blue
+    args.yellow = side if args.yellow is None else args.yellow
     for name, count in (("blue", args.blue), ("yellow", args.yellow)):
         if not 1 <= count <= wire.MAX_ROBOT_ID + 1:
             print(f"racbot scrimmage: --{name} must be 1-{wire.MAX_ROBOT_ID + 1}, got {count}", file=sys.stderr)
@@ -257,10 +262,11 @@ def main(args: argparse.Namespace) -> int:
     started = time.monotonic()
     try:
         children.append(_Child("field", ["field", "--robots", spec, "--listen", endpoint, "--physics", "mujoco",
-                                         "--ball", "--cameras", "4", "--seed", str(args.seed)], "field: "))
+                                         "--ball", "--cameras", "4", "--division", args.division,
+                                         "--seed", str(args.seed)], "field: "))
         if (failed := _wait_ready(children, stop)) is not None:
             return _failed(failed, stop)
-        rate = [] if args.rate is None else ["--rate", str(args.rate)]
+        rate = ["--division", args.division] + ([] if args.rate is None else ["--rate", str(args.rate)])
         children += (_robot_processes("blue", args.blue, endpoint, rate)
                      + _robot_processes("yellow", args.yellow, endpoint, rate))
         if (failed := _wait_ready(children, stop)) is not None:
@@ -269,9 +275,11 @@ def main(args: argparse.Namespace) -> int:
         monitor = Monitor(field, robots)
         if args.view:
             port = [] if args.port is None else ["--port", str(args.port)]
-            children.append(_Child("viewer", ["view", "--connect", endpoint, *port], "viewer: "))
+            children.append(_Child("viewer", ["view", "--connect", endpoint, "--division", args.division, *port],
+                                   "viewer: "))
         referee = _Child("referee", ["referee", "--connect", endpoint, "--duration", str(args.duration),
-                                     "--kickoff-wait", str(args.kickoff_wait), "--json"], "referee: ")
+                                     "--kickoff-wait", str(args.kickoff_wait), "--division", args.division,
+                                     "--json"], "referee: ")
         referee.may_end = True
         children.append(referee)
         for team, module in (("blue", args.strategy_blue), ("yellow", args.strategy_yellow)):

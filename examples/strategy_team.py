@@ -19,8 +19,6 @@ import threading
 from racbot.client.api import Field, RobotRef, World
 
 RATE_HZ = 20.0              # decisions a second
-HALF_LENGTH, HALF_WIDTH = 4.5, 3.0   # SSL division B, m
-GOAL_HALF_WIDTH = 0.5
 BEHIND_M = 0.14             # the attacker's centre behind the ball, on the line to the goal
 LINED_UP_M, LINED_UP_RAD = 0.05, 0.25
 KICK_SPEED = 5.0            # m/s, under the SSL's 6.5
@@ -29,6 +27,22 @@ STOP_SPEED = 1.4            # m/s, under the STOP's 1.5
 FAR_M = 0.35                # farther than this: steer by velocity; nearer: go to the point
 RESEND_M = 0.03             # a point target is sent again only when it moved this much
 AVOID_M = 0.45              # other robots nearer than this push the steering away
+
+
+# The field's size (m): SSL division B until a robot's config says otherwise (see _learn_field).
+HALF_LENGTH, HALF_WIDTH, GOAL_HALF_WIDTH = 4.5, 3.0, 0.5
+
+
+def _learn_field(field: Field, ref: RobotRef) -> None:
+    """The field's size from one of our robots' config (field.length_m, width_m, goal_width_m)."""
+    global HALF_LENGTH, HALF_WIDTH, GOAL_HALF_WIDTH
+    try:
+        config = field.robot(ref.team, ref.id).get_config()
+    except (TimeoutError, RuntimeError):
+        return  # keep division B's
+    HALF_LENGTH = config.get("field.length_m", 2 * HALF_LENGTH) / 2
+    HALF_WIDTH = config.get("field.width_m", 2 * HALF_WIDTH) / 2
+    GOAL_HALF_WIDTH = config.get("field.goal_width_m", 2 * GOAL_HALF_WIDTH) / 2
 
 
 def _clamp(v: float, lo: float, hi: float) -> float:
@@ -82,6 +96,8 @@ def play(field: Field, team: str, stop: threading.Event) -> None:
         game = world.game
         command = game.command if game is not None else "FORCE_START"  # no referee: play
         ours = sorted(ref for ref in world.robots if ref.team == team)
+        if ours and not players:
+            _learn_field(field, ours[0])
         for ref in ours:
             if ref not in players:
                 players[ref] = _Player(field.robot(ref.team, ref.id))

@@ -15,13 +15,14 @@ import threading
 from racbot.client.api import Field
 
 RATE_HZ = 20.0
-HALF_LENGTH = 4.5  # SSL division B, m
+HALF_LENGTH = 4.5  # SSL division B, m; a robot's config (field.length_m) says otherwise on another field
 BEHIND_M = 0.14
 
 
 def play(field: Field, team: str, stop: threading.Event) -> None:
     robots = {}
     armed_at: dict = {}
+    half = HALF_LENGTH
     t, pause = 0.0, threading.Event()
     while not stop.is_set():
         pause.wait(1.0 / RATE_HZ)
@@ -31,9 +32,16 @@ def play(field: Field, team: str, stop: threading.Event) -> None:
         command = game.command if game is not None else "FORCE_START"
         if command not in ("NORMAL_START", "FORCE_START") or world.ball is None:
             continue  # HALT, STOP, kickoffs and placements: stand still and let the referee work
+        if not robots and any(ref.team == team for ref in world.robots):
+            ref = next(ref for ref in world.robots if ref.team == team)
+            try:
+                length = field.robot(ref.team, ref.id).get_config().get("field.length_m")
+            except (TimeoutError, RuntimeError):
+                length = None
+            half = length / 2 if length else HALF_LENGTH
         bx, by = world.ball
         defends_positive = (team == "blue") == bool(game is not None and game.blue_on_positive_half)
-        goal_x = -HALF_LENGTH if defends_positive else HALF_LENGTH
+        goal_x = -half if defends_positive else half
         g = math.hypot(goal_x - bx, by) or 1.0
         ux, uy = (goal_x - bx) / g, -by / g
         for ref, state in world.robots.items():

@@ -237,6 +237,13 @@ class FieldParams:
                 and abs(y_m) <= self.width_m / 2 + self.boundary_m)
 
 
+# The SSL's two fields: division A (12 x 9 m, goals 1.8 m) and B (9 x 6 m, goals 1 m), boundary 0.3 m.
+DIVISIONS: dict[str, FieldParams] = {
+    "A": FieldParams(length_m=12.0, width_m=9.0, boundary_m=0.3, goal_width_m=1.8, goal_depth_m=0.18),
+    "B": FieldParams(),
+}
+
+
 @dataclass(frozen=True, slots=True)
 class Tolerance:
     """When a setPosition counts as arrived."""

@@ -59,7 +59,8 @@ from racbot.wire.net import NetConfig, add_net_args, event_publisher, net_from_a
 from racbot.wire.commands import Command, Dribble, Halt, Kick
 from racbot.wire.keys import parse_robots
 from racbot.server.geometry import VisionPose
-from racbot.server.config import ConfigError, ControllerConfig, default_config, flatten, load_config, with_changes
+from racbot.server.config import (DIVISIONS, ConfigError, ControllerConfig, default_config, flatten, load_config,
+                                  with_changes)
 from racbot.server.controller import COMMAND_NAMES, Controller, ControllerEvent, Mode, Snapshot, TickResult
 from racbot.server.drive import Drive
 from racbot.server.field_drive import FieldDrive
@@ -712,6 +713,8 @@ def add_robot_args(p: argparse.ArgumentParser) -> None:
                    help="field: wheels simulated by `racbot field`; sim: a self-contained simulated robot (one --id)")
     p.add_argument("--config", metavar="FILE.toml", help="robot config (default: the shipped robot)")
     p.add_argument("--rate", type=float, help="control rate in Hz (default: the config's, 500)")
+    p.add_argument("--division", choices=tuple(DIVISIONS),
+                   help="the SSL field it plays on: A (12 x 9 m) or B (9 x 6 m) (default: the config's, B)")
     p.add_argument("--start", type=float, nargs=3, metavar=("X", "Y", "H"), default=(0.0, 0.0, 0.0),
                    help="start pose of the --drive sim body (m, m, rad)")
     p.add_argument("--seed", type=int, default=0)
@@ -735,6 +738,8 @@ def main(args: argparse.Namespace) -> int:
         config = load_config(args.config) if args.config else default_config()
         if args.rate:
             config = dataclasses.replace(config, control_rate_hz=float(args.rate))
+        if args.division:
+            config = dataclasses.replace(config, field=DIVISIONS[args.division])
         if args.drive == "sim" and len(ids) > 1:
             raise ValueError("--drive sim runs one self-contained robot: give one --id")
     except (ValueError, OSError) as exc:

@@ -36,7 +36,7 @@ from pathlib import Path
 
 from racbot.wire import codec as wire
 from racbot.wire.net import NetConfig, add_net_args, net_from_args, open_session, stream_publisher
-from racbot.server.config import RobotParams, default_config
+from racbot.server.config import DIVISIONS, FieldParams, RobotParams, default_config
 from racbot.server.geometry import Pose
 from racbot.server.loop import add_nice_arg, run_ahead
 from racbot.sim.camera import CameraParams
@@ -74,7 +74,7 @@ class FieldNode:
                  poses: Mapping[RobotKey, Pose] | None = None, wake_period_s: float = 0.002,
                  truth_rate_hz: float = 50.0, disturb_queue: int = 64, torque_timeout_s: float = TORQUE_TIMEOUT_S,
                  physics: str = "ideal", mjcf: str | None = None, ball: bool = False, cameras: int | None = None,
-                 clock: Callable[[], float] = time.time) -> None:
+                 field: FieldParams | None = None, clock: Callable[[], float] = time.time) -> None:
         camera = dataclasses.replace(camera_params or CameraParams(), rate_hz=vision_rate_hz)
         if cameras is not None:
             camera = dataclasses.replace(camera, cameras=cameras)
@@ -86,7 +86,7 @@ class FieldNode:
             raise ValueError("a field that only listens must be a Zenoh router or peer, not a client "
                              "(e.g. NetConfig(listen=..., connect=(), mode='router'))")
         self.sim = FieldSim(robots, poses=poses, robot_params=robot_params, camera_params=camera, seed=seed,
-                            physics=physics, mjcf=mjcf, ball=BallParams() if ball else None)
+                            physics=physics, mjcf=mjcf, ball=BallParams() if ball else None, field=field)
         self.has_ball = ball
         self.net, self.keys = net, wire.Keys(net.prefix)
         self.robots = self.sim.keys
@@ -303,6 +303,8 @@ def add_field_args(p: argparse.ArgumentParser) -> None:
                    help="robots to simulate, e.g. blue:0-2,yellow:0 (teams blue, yellow; ids 0-15)")
     p.add_argument("--seed", type=int, default=0, help="random seed of the camera and the bodies (default 0)")
     p.add_argument("--vision-rate", type=float, default=60.0, metavar="HZ", help="camera frame rate (default 60)")
+    p.add_argument("--division", choices=tuple(DIVISIONS), default="B",
+                   help="the SSL field: A (12 x 9 m, goals 1.8 m) or B (9 x 6 m, goals 1 m; the default)")
     p.add_argument("--cameras", type=int, choices=(1, 4), default=1,
                    help="cameras watching the field: 1, or 4 with overlapping quadrants as SSL-Vision's (ids 0-3 on "
                         "vision/0 ... vision/3; a robot near a centre line is in two frames, near the centre in four)")
@@ -349,7 +351,7 @@ def main(args: argparse.Namespace) -> int:
         node = FieldNode(net, robots, seed=args.seed, vision_rate_hz=args.vision_rate,
                          vision_latency_s=args.vision_latency, vision_noise_m=args.vision_noise,
                          torque_timeout_s=args.torque_timeout, physics=args.physics, mjcf=mjcf,
-                         ball=args.ball, cameras=args.cameras)
+                         ball=args.ball, cameras=args.cameras, field=DIVISIONS[args.division])
     except ValueError as exc:  # includes ConfigError
         print(f"racbot field: {exc}", file=sys.stderr)
         return 2
@@ -378,7 +380,7 @@ def _write_model(robots: Sequence[RobotKey], args: argparse.Namespace) -> int:
         raise ValueError("--write-model writes the MuJoCo model: add --physics mujoco")
     cfg = default_config()
     try:
-        Path(args.write_model).write_text(field_mjcf(robots, cfg.robot, cfg.field,
+        Path(args.write_model).write_text(field_mjcf(robots, cfg.robot, DIVISIONS[args.division],
                                                      ball=BallParams() if args.ball else None))
     except OSError as exc:
         raise ValueError(f"cannot write {args.write_model}: {exc.strerror}") from None

@@ -19,9 +19,11 @@ from pathlib import Path
 import pytest
 
 FUZZ = Path(__file__).resolve().parents[1] / "bench" / "fuzz.py"
+# --seconds is a deadline, not a target: on a quiet machine the 2,000 go in a few seconds; on a loaded one the
+# robots' blocking command channels slowed the sender to 7-16 a second and 120 s cut the campaign at 1,924.
 ARGS = ["--count", "2000", "--rate", "1000", "--seed", "1", "--settle", "20", "--answer-timeout", "15",
-        "--arrive-timeout", "30", "--json"]
-HARD_LIMIT_S = 150.0  # the campaign ends by itself well before; this only bounds a hang
+        "--arrive-timeout", "30", "--seconds", "600", "--json"]
+HARD_LIMIT_S = 900.0  # the campaign ends by itself well before; this only bounds a hang
 
 
 @pytest.fixture(scope="module")

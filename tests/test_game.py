@@ -166,3 +166,19 @@ def test_kickoff_places_put_each_team_in_its_own_half_apart_and_only_the_kicker_
     spots = list(places.values())
     gaps = [math.hypot(a[0] - b[0], a[1] - b[1]) for i, a in enumerate(spots) for b in spots[i + 1:]]
     assert not gaps or min(gaps) > 0.4  # room for two 0.18 m robots and a pass between
+
+
+def test_on_division_a_the_goals_are_at_six_metres_and_eleven_a_side_fit_their_halves():
+    from racbot.server.config import DIVISIONS
+
+    a = DIVISIONS["A"]
+    assert (a.length_m, a.width_m, a.goal_width_m) == (12.0, 9.0, 1.8)
+    game = Game(a, 60.0, 0.0)
+    start = _kicked_off(game)
+    _played(game, start + 1.0, ball=(4.6, 0.1))    # a goal on division B's field, in play on A's
+    assert game.score == {"blue": 0, "yellow": 0} and game.command == "NORMAL_START"
+    _played(game, start + 2.0, ball=(6.05, 0.8))   # past A's goal line, inside its 1.8 m goal
+    assert game.score == {"blue": 1, "yellow": 0}
+    robots = [RobotRef(t, i) for t in ("blue", "yellow") for i in range(11)]
+    for ref, (x, y, _) in kickoff_places(a, robots, "yellow").items():
+        assert (x < 0 if ref.team == "blue" else x > 0) and abs(x) < 6.0 and abs(y) < 4.5

@@ -118,3 +118,17 @@ def test_racbot_send_referee_gives_a_command_and_prints_the_game_state(game):
     _all_rule(watch, "none")
     out = run("HALT")
     assert out.returncode == 1 and "no referee answered" in out.stdout
+
+
+def test_a_strategy_sees_the_game_state_and_no_game_once_the_referee_ended(game):
+    net, watch, referee, field = game
+    assert field.referee("STOP").accepted
+    deadline = time.monotonic() + TIMEOUT_S
+    while (state := field.game()) is None or state.command != "STOP":
+        assert time.monotonic() < deadline, state
+        time.sleep(0.02)  # polling the client's latest value: the call a strategy makes each frame
+    assert state.score == (0, 0) and state.stage == "NORMAL_FIRST_HALF_PRE" and field.world().game == state
+    referee.stop()
+    while field.game() is not None:
+        assert time.monotonic() < deadline + TIMEOUT_S, field.game()
+        time.sleep(0.02)

@@ -39,8 +39,8 @@ from racbot.client.viewer.options import DEFAULT_PORT, DEFAULT_RENDER_HZ, claim_
 from racbot.client.viewer.commands import Commands
 from racbot.client.viewer.model import Telemetry
 from racbot.client.viewer.panels import Panels, field_table, robot_status
-from racbot.client.viewer.scene import (BallGlyph, FieldGeometry, RobotGlyph, configure_camera, draw_coverage,
-                                        draw_field)
+from racbot.client.viewer.scene import (DIVISION_GEOMETRY, BallGlyph, FieldGeometry, RobotGlyph, configure_camera,
+                                        draw_coverage, draw_field)
 
 log = logging.getLogger("racbot.viewer")
 
@@ -279,7 +279,8 @@ class Viewer:
 def main(args: argparse.Namespace) -> int:
     """Serve the viewer until SIGINT or SIGTERM; 2 on bad arguments, 1 if the network cannot be joined."""
     try:
-        geometry = FieldGeometry(length_m=args.field_length, width_m=args.field_width)
+        geometry = (DIVISION_GEOMETRY[args.division] if getattr(args, "division", None)
+                    else FieldGeometry(length_m=args.field_length, width_m=args.field_width))
         net = net_from_args(args)
         if not args.render_rate > 0:
             raise ValueError(f"--render-rate must be > 0, got {args.render_rate}")

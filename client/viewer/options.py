@@ -32,6 +32,8 @@ def add_view_args(p: argparse.ArgumentParser) -> None:
                    help="playing area length (default 9, SSL division B)")
     p.add_argument("--field-width", type=float, default=6.0, metavar="M",
                    help="playing area width (default 6, SSL division B)")
+    p.add_argument("--division", choices=("A", "B"), default=None,
+                   help="draw the SSL field of division A (12 x 9 m) or B (9 x 6 m); replaces --field-length/-width")
     p.add_argument("--render-rate", type=float, default=DEFAULT_RENDER_HZ, metavar="HZ",
                    help=f"scene updates per second at most (default {DEFAULT_RENDER_HZ:g})")
     add_net_args(p)

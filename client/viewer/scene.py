@@ -93,6 +93,13 @@ class FieldGeometry:
         return self.length_m / 2 + pad, self.width_m / 2 + pad
 
 
+# The markings of the SSL's two divisions (A: 12 x 9 m, defense area 1.8 x 3.6 m, goals 1.8 m).
+DIVISION_GEOMETRY = {
+    "A": FieldGeometry(length_m=12.0, width_m=9.0, defense_depth_m=1.8, defense_width_m=3.6, goal_width_m=1.8),
+    "B": FieldGeometry(),
+}
+
+
 def yaw_wxyz(h: float) -> tuple[float, float, float, float]:
     """The quaternion of a rotation by ``h`` rad about +z."""
     return (math.cos(h / 2), 0.0, 0.0, math.sin(h / 2))
