@@ -218,9 +218,7 @@ class Field:
                     log.warning("undecodable game state: %s", exc)
                     return
                 self._game = state
-                with self._lock:
-                    callbacks = list(self._game_callbacks)
-                for callback in callbacks:
+                for callback in tuple(self._game_callbacks):  # no lock in a Zenoh callback
                     safe_call(callback, state)
 
             self._game_sub = self._session.declare_subscriber(self.keys.referee(), on_sample)
@@ -296,9 +294,7 @@ class Field:
                 if frame.balls:
                     best = max(frame.balls, key=lambda b: b.conf)
                     self._ball = (best.x, best.y, frame.t_capture)
-                with self._lock:
-                    callbacks = list(self._vision_callbacks)
-                for callback in callbacks:
+                for callback in tuple(self._vision_callbacks):  # no lock in a Zenoh callback
                     safe_call(callback, frame)
 
             self._world_subs = [self._session.declare_subscriber(self.keys.all_states(), on_state),

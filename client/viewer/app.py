@@ -162,10 +162,18 @@ class Viewer:
         def on_sim_alive(sample: zenoh.Sample) -> None:
             tel.set_sim_alive(sample.kind == zenoh.SampleKind.PUT)
 
+        def on_game(sample: zenoh.Sample) -> None:  # a Zenoh thread: store and return
+            try:
+                tel.game = None if sample.kind == zenoh.SampleKind.DELETE else wire.GameState.decode(
+                    sample.payload.to_bytes())
+            except Exception as exc:
+                log.debug("dropped a game state: %s", exc)
+
         self._zenoh_entities += [
             s.declare_subscriber(keys.vision("*"), guarded(wire.VisionFrame.decode, tel.add_frame)),
             s.declare_subscriber(keys.all_truth(), guarded(wire.Truth.decode, tel.add_truth)),
             s.declare_subscriber(keys.sim_ball_truth(), guarded(wire.BallTruth.decode, tel.add_ball)),
+            s.declare_subscriber(keys.referee(), on_game),
             s.liveliness().declare_subscriber(keys.sim_alive(), on_sim_alive, history=True),
         ]
         self.field.on_robots(tel.set_alive)
@@ -258,7 +266,7 @@ class Viewer:
                 rows.append((str(ref), data.state if data is not None else None))
             p.show_table(field_table(rows))
             p.show_sim(tel.sim_alive)
-            p.show_game(self.field.game())
+            p.show_game(tel.game)
             data = tel.get(selected) if selected is not None else None
             p.show_status(robot_status(data.state, data.truth, tel.events(selected)) if data is not None
                           else "no robot selected")

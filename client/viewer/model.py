@@ -105,6 +105,7 @@ class Telemetry:
         # Each camera's coverage as seen: the bounds (x0, y0, x1, y1) of everything it has reported.
         self.coverage: dict[int, tuple[float, float, float, float]] = {}
         self.coverage_n = 0
+        self.game: wire.GameState | None = None  # the referee's latest state (None: no referee heard)
         # Rejections seen on event keys wait ``reject_grace_s`` (longer than a
         # command's answer timeout): if one of this viewer's commands had that
         # seq, its Outcome already said so and the event is not repeated.
