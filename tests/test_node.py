@@ -99,7 +99,7 @@ def test_a_tick_that_raises_brakes_faults_and_the_loop_keeps_serving(router):
         assert robot.halt().accepted       # the loop still serves halts ...
         while robot.wait_state().mode != "halted" and time.monotonic() < end:
             pass
-        assert robot.set_position(0.2, 0.0, wait=True).arrived  # ... and the robot works again
+        assert robot.set_position(0.2, 0.0, wait=True, timeout=TIMEOUT_S).arrived  # ... and the robot works again
 
 
 class SilentDrive:

@@ -127,7 +127,7 @@ def test_one_robots_failing_ticks_stop_no_other_robot_of_its_process():
                 while not field.robot("blue", rid).wait_state().localized:
                     assert time.monotonic() < end, f"blue/{rid} never localized"
             nodes[0].controller.tick = broken  # type: ignore[method-assign]  # every tick of blue/0 raises from now
-            outcome = field.robot("blue", 1).set_position(0.4, 0.2, 0.0, wait=True)
+            outcome = field.robot("blue", 1).set_position(0.4, 0.2, 0.0, wait=True, timeout=2 * TIMEOUT_S)
             assert outcome.arrived, outcome
             pose = nodes[1].drive.field.truth(SimDrive.KEY)[0]
             assert math.hypot(pose.x - 0.4, pose.y - 0.2) < 0.02, pose
