@@ -127,7 +127,9 @@ def test_a_strategy_sees_the_game_state_and_no_game_once_the_referee_ended(game)
     while (state := field.game()) is None or state.command != "STOP":
         assert time.monotonic() < deadline, state
         time.sleep(0.02)  # polling the client's latest value: the call a strategy makes each frame
-    assert state.score == (0, 0) and state.stage == "NORMAL_FIRST_HALF_PRE" and field.world().game == state
+    assert state.score == (0, 0) and state.stage == "NORMAL_FIRST_HALF_PRE"
+    seen = field.world().game  # the same command in the world view (a newer copy of it: 40 a second)
+    assert seen is not None and (seen.command, seen.counter) == (state.command, state.counter) and seen.t >= state.t
     referee.stop()
     while field.game() is not None:
         assert time.monotonic() < deadline + TIMEOUT_S, field.game()

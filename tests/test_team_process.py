@@ -4,24 +4,19 @@ One process holds one Zenoh session and one real-time loop for all its
 robots and decodes each vision frame once; each robot keeps its own keys,
 state, events, liveliness token and config, as protocol.md says, and one
 robot's failure stops no other.  Real processes on 127.0.0.1, judged in the
-field's ground truth; and in process, a host whose one robot's ticks raise.
+field's ground truth (a host whose one robot's ticks raise, in process, is
+``test_team_host.py``: beside this module's network a starved test process
+could not drive it).
 """
 
 from __future__ import annotations
 
-import math
-import threading
-import time
 
 import pytest
 
-from harness import TIMEOUT_S, Network, Process, Watch, free_port
+from harness import TIMEOUT_S, Network, Process, Watch
 from racbot.client import Field
-from racbot.server.config import default_config
-from racbot.server.geometry import Pose
-from racbot.server.node import RobotHost, RobotNode, robot_ids
-from racbot.sim.field import SimDrive
-from racbot.wire.net import NetConfig, open_session
+from racbot.server.node import robot_ids
 
 BLUE = [("blue", 0), ("blue", 1), ("blue", 2)]
 TARGETS = {0: (-1.0, 1.0), 1: (0.0, -1.2), 2: (1.2, 1.0)}
@@ -105,39 +100,3 @@ def test_ids_take_one_a_range_or_a_list(spec, ids):
 def test_bad_ids_are_refused_with_a_reason(spec):
     with pytest.raises(ValueError):
         robot_ids("blue", spec)
-
-
-def test_one_robots_failing_ticks_stop_no_other_robot_of_its_process():
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(NetConfig(listen=(endpoint,), connect=(), mode="router"))
-    config = default_config()
-    host = RobotHost(NetConfig(connect=(endpoint,)), config.control_rate_hz, name="test")
-    runner = threading.Thread(target=host.run, daemon=True)
-    try:
-        nodes = [RobotNode(NetConfig(connect=(endpoint,)), "blue", rid, config, host=host,
-                         drive_factory=lambda s, k: SimDrive(config.robot, Pose(0.0, 0.0, 0.0), time.monotonic(), seed=1))
-                 for rid in (0, 1)]
-
-        def broken(*args, **kwargs):
-            raise ZeroDivisionError("injected")
-        runner.start()
-        with Field(connect=endpoint) as field:
-            end = time.monotonic() + TIMEOUT_S
-            for rid in (0, 1):
-                while not field.robot("blue", rid).wait_state().localized:
-                    assert time.monotonic() < end, f"blue/{rid} never localized"
-            nodes[0].controller.tick = broken  # type: ignore[method-assign]  # every tick of blue/0 raises from now
-            outcome = field.robot("blue", 1).set_position(0.4, 0.2, 0.0, wait=True, timeout=2 * TIMEOUT_S)
-            assert outcome.arrived, outcome
-            pose = nodes[1].drive.field.truth(SimDrive.KEY)[0]
-            assert math.hypot(pose.x - 0.4, pose.y - 0.2) < 0.02, pose
-            state = field.robot("blue", 0).wait_state()
-            assert state.mode == "fault" and "ZeroDivisionError" in (state.fault_reason or "")
-            assert SimDrive.KEY in nodes[0].drive.field.braking  # its wheels held
-    finally:
-        host.stop.set()
-        host.loop.wake.set()
-        runner.join(TIMEOUT_S)
-        host.close()
-        router.close()
-    assert not runner.is_alive()

@@ -44,6 +44,8 @@ PAGE_TIMEOUT_MS = 60_000
 ARRIVAL_S = 25.0
 ROBOT = "blue/0"
 _NUMBER = r"(-?\d+(?:\.\d+)?)"
+# The 3D view's canvas (three.js marks its own); the page has others (a 0 × 0 overlay first, the plots').
+CANVAS = 'canvas[data-engine^="three.js"]'
 ANSWER = re.compile(rf"setPosition\({_NUMBER} m, {_NUMBER} m, {_NUMBER} rad\): accepted")
 
 
@@ -457,7 +459,7 @@ def test_a_replays_track_stays_on_the_field_until_cleared():
 
 @browser
 def test_page_loads_and_lists_both_robots(page, watch):
-    page.wait_for_selector("canvas")
+    page.wait_for_selector(CANVAS)
     table = page.locator("table", has_text="robot")
     sync_api.expect(table).to_contain_text("blue/0")
     sync_api.expect(table).to_contain_text("yellow/0")
@@ -482,7 +484,7 @@ def _field_green(page):
     import numpy as np
     from PIL import Image
 
-    png = page.locator("canvas").first.screenshot()
+    png = page.locator(CANVAS).screenshot()
     rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int32)
     r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
     return (g > 60) & (g > r + 25) & (g > b + 15)
@@ -503,7 +505,7 @@ def _wait_for_view(page, top, test, what: str) -> None:
 @browser
 def test_reset_view_brings_a_dragged_camera_back_to_the_top_view(page, watch):
     top = _field_green(page)  # the page still shows its initial camera
-    box = page.locator("canvas").first.bounding_box()
+    box = page.locator(CANVAS).bounding_box()
     cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
     page.mouse.move(cx, cy)
     page.mouse.down()
@@ -522,7 +524,7 @@ def test_click_on_the_field_sends_blue0_to_the_clicked_point(page, watch):
     # down with +y up, so a world point (x, y) shows at
     # (cx + x·k, cy − y·k) pixels with k = (canvas height / 2) / (z·tan(fov/2)).
     aim = (-1.6, -1.1)
-    box = page.locator("canvas").first.bounding_box()
+    box = page.locator(CANVAS).bounding_box()
     z = top_view(FieldGeometry())[2]
     k = (box["height"] / 2) / (z * math.tan(CAMERA_FOV_RAD / 2))
     page.get_by_label("click to go", exact=True).check()  # off until the user turns it on
@@ -656,8 +658,11 @@ def test_halt_team_then_halt_all_stop_the_robots_they_name(page, watch, net):
 
     with Field(connect=net.endpoint) as field:
         other = field.robot("yellow", 0)
-        # Renewed by the library until "halt all" (a page on a loaded machine can take seconds to answer).
-        assert other.set_velocity(0.3, -math.pi / 2).accepted
+        # Renewed by the library until "halt all" (a page on a loaded machine can take seconds to answer),
+        # with a ttl a starved test process's renewals cannot miss, towards the centre and beyond (over 3 m of
+        # room from wherever the tests before left it).
+        x, y, _ = watch.truth["yellow/0"]["pose"]
+        assert other.set_velocity(0.3, math.atan2(-y, -x), ttl=3.0).accepted
         before = go(page, -2.5, -1.0, 0.0)
         wait_answer(page, "blue/0 setPosition(-2.5 m, -1 m, 0 rad): accepted", after=before)
         # Both robots under way: blue/0 on its setPosition, yellow/0 on its renewed setVelocity (on a
@@ -739,7 +744,7 @@ def test_screenshot_shows_a_drawn_field(page, watch, tmp_path):
     import numpy as np
     from PIL import Image
 
-    png = page.locator("canvas").first.screenshot()
+    png = page.locator(CANVAS).screenshot()
     (tmp_path / "viewer.png").write_bytes(png)
     rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int32)
     r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
