@@ -39,6 +39,7 @@ PUBLISH_HZ = 40.0  # the SSL game controller sends about 40 a second
 PLACED_M = 0.10    # a robot within this of its kickoff place ...
 PLACED_MPS = 0.05  # ... and slower than this is in place
 BALL_SEEN_S = 0.5  # a ball not seen for this long is not judged
+PLACE_AGAIN_S = 1.0  # during a kickoff's preparation, a robot neither in place nor on its way is sent again this often
 
 
 def game_state(game: Game, wall_offset_s: float) -> wire.GameState:
@@ -63,6 +64,7 @@ class RefereeNode:
         self.stop = threading.Event()
         self._ball: tuple[float, float, float] | None = None  # (x, y, seen at) of the best ball
         self._places: dict[RobotRef, tuple[float, float, float]] = {}
+        self._places_counter: int | None = None  # the game's counter of the command they were placed for
         self._actions: queue.SimpleQueue[Action | None] = queue.SimpleQueue()
         self.bad_messages = 0
         session = self.field.session
@@ -122,13 +124,11 @@ class RefereeNode:
 
     def _in_place(self) -> bool:
         places = self._places
-        if not places:
-            return False
-        for ref, (x, y, _h) in places.items():
-            st = self.field.robot(ref.team, ref.id).state
-            if st is None or math.hypot(st.pose[0] - x, st.pose[1] - y) > PLACED_M or abs(st.vel[0]) > PLACED_MPS:
-                return False
-        return True
+        return bool(places) and all(self._placed(ref, x, y) for ref, (x, y, _h) in places.items())
+
+    def _placed(self, ref: RobotRef, x: float, y: float) -> bool:
+        st = self.field.robot(ref.team, ref.id).state
+        return st is not None and math.hypot(st.pose[0] - x, st.pose[1] - y) <= PLACED_M and abs(st.vel[0]) <= PLACED_MPS
 
     def step(self) -> wire.GameState:
         now = self._clock()
@@ -163,7 +163,14 @@ class RefereeNode:
     def _act(self) -> None:
         """Carry out the game's actions off the loop: a setPosition waits for its robot's answer."""
         while True:
-            action = self._actions.get()
+            try:
+                action = self._actions.get(timeout=PLACE_AGAIN_S)
+            except queue.Empty:
+                try:
+                    self._place_again()
+                except Exception:
+                    log.exception("referee: placing the robots again failed")
+                continue
             if action is None:
                 return
             try:
@@ -176,13 +183,37 @@ class RefereeNode:
                 log.exception("referee: %s failed", action)
 
     def _kickoff(self, kicking: str) -> None:
+        with self._lock:
+            counter = self.game.counter
         robots = self.field.robots(timeout=0.5)
         places = kickoff_places(self.game.field, robots, kicking, self.game.blue_on_positive_half)
-        self._places = places
+        self._places, self._places_counter = places, counter
         for ref, (x, y, h) in places.items():  # not waiting for each answer: the states say when all are there
             if self.stop.is_set():
                 return
             self.field.robot(ref.team, ref.id).send_position(x, y, h)
+
+    def _place_again(self) -> None:
+        """While a kickoff is prepared, send again each robot neither in place nor on its way there.
+
+        A send can be lost (the network drops under congestion), a robot can
+        start late or miss the liveliness query, and a strategy can override
+        the placement: the kickoff then waits for them all the same.
+        """
+        with self._lock:
+            command, counter = self.game.command, self.game.counter
+        if not command.startswith("PREPARE_KICKOFF") or self.stop.is_set():
+            return
+        if counter != self._places_counter or not self._places:  # not placed for this command yet, or no robot seen
+            self._kickoff(command.removeprefix("PREPARE_KICKOFF_").lower())
+            return
+        for ref, (x, y, h) in self._places.items():
+            robot = self.field.robot(ref.team, ref.id)
+            st = robot.state
+            on_its_way = (st is not None and st.target is not None
+                          and math.hypot(st.target[0] - x, st.target[1] - y) < 1e-3)
+            if not on_its_way and not self._placed(ref, x, y):
+                robot.send_position(x, y, h)
 
     def close(self) -> None:
         """Stop taking commands and frames, finish the actions, then undeclare (after :meth:`run` returned)."""

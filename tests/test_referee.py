@@ -134,3 +134,26 @@ def test_a_strategy_sees_the_game_state_and_no_game_once_the_referee_ended(game)
     while field.game() is not None:
         assert time.monotonic() < deadline + TIMEOUT_S, field.game()
         time.sleep(0.02)
+
+
+def test_a_kickoff_waits_for_a_robot_sent_elsewhere_and_the_referee_sends_it_back(game):
+    net, watch, referee, field = game
+    watch.wait(lambda: all(watch.states.get(f"{t}/{i}", {}).get("localized") for t, i in ROBOTS),
+               what="every robot localized")
+    assert field.referee("PREPARE_KICKOFF_BLUE").accepted
+    # The referee sends every robot to its kickoff place; blue/0 takes the kick, just behind the centre spot.
+    watch.wait(lambda: all(watch.states[f"{t}/{i}"]["target"] is not None for t, i in ROBOTS), 2 * TIMEOUT_S,
+               "every robot sent to its kickoff place")
+    place = tuple(watch.states["blue/0"]["target"])
+    assert math.hypot(place[0], place[1]) < 0.5, place
+    # A strategy (or a lost send) takes blue/0 elsewhere: the kickoff waits, and the referee sends it back.
+    watch.put("racbot/robot/blue/0/cmd/setPosition", msgpack.packb({"x": -1.5, "y": 1.0, "seq": 21}))
+    watch.event("blue/0", "accepted", seq=21)
+    watch.wait(lambda: tuple(watch.states["blue/0"]["target"] or ()) == place, 2 * TIMEOUT_S,
+               "blue/0 sent back to its kickoff place")
+    deadline = time.monotonic() + 2 * TIMEOUT_S
+    while (state := field.game()) is None or state.command != "NORMAL_START":
+        assert time.monotonic() < deadline, state
+        time.sleep(0.02)
+    x, y, _ = watch.truth["blue/0"]["pose"]
+    assert math.hypot(x - place[0], y - place[1]) < 0.12, (x, y, place)  # started with every robot in place
