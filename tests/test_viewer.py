@@ -40,7 +40,8 @@ browser = pytest.mark.skipif(_NO_BROWSER is not None, reason=_NO_BROWSER or "")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 VIEWPORT = {"width": 1280, "height": 800}
-PAGE_TIMEOUT_MS = 60_000
+PAGE_TIMEOUT_MS = 90_000
+FIRST_LOAD_MS = 180_000  # a fresh page (the client's code compiled, the scene built) on a loaded machine
 ARRIVAL_S = 25.0
 ROBOT = "blue/0"
 _NUMBER = r"(-?\d+(?:\.\d+)?)"
@@ -118,7 +119,10 @@ def page(viewer, tmp_path_factory):
             # Assertions too (Playwright's default is 5 s): a fresh page on a busy machine took longer
             # than that to list the robots (CI, test_page_loads_and_lists_both_robots).
             sync_api.expect.set_options(timeout=PAGE_TIMEOUT_MS)
-            pg.goto(viewer.url)
+            pg.goto(viewer.url, timeout=FIRST_LOAD_MS)
+            # Connected and drawn before the first test starts its own clock.
+            pg.wait_for_selector(CANVAS, timeout=FIRST_LOAD_MS)
+            sync_api.expect(pg.locator("table", has_text="robot")).to_contain_text(ROBOT, timeout=FIRST_LOAD_MS)
             yield pg
         finally:
             context.close()
@@ -624,7 +628,7 @@ def test_fig3c_replay_runs_on_the_live_field(page, watch):
     t0 = time.monotonic()
     press(page, "Fig. 3C")
     done = page.locator("p", has_text="Fig. 3C").filter(has_text="done")
-    sync_api.expect(done).to_be_visible(timeout=45_000)  # to the start (~3 s), then 7.6 s
+    sync_api.expect(done).to_be_visible(timeout=PAGE_TIMEOUT_MS)  # to the start (~3 s; at most 30), then 7.6 s
     watch.wait(lambda: watch.states[ROBOT]["mode"] == "halted", what="blue/0 halted by the replay")
     # Fig. 3C drives along its last command, 1.3 rad, and halts short of the field's edge.  Every truth since the
     # press counts for the heading: a loaded machine once let the halt land while the robot still turned (1.04).
@@ -639,7 +643,7 @@ def test_fig3c_replay_runs_on_the_live_field(page, watch):
 def test_fig3a_replay_arrives_at_the_origin_against_the_cable(page, watch):
     press(page, "Fig. 3A")
     done = page.locator("p", has_text="Fig. 3A").filter(has_text="done")
-    sync_api.expect(done).to_be_visible(timeout=45_000)  # to the start (~3 s), then 6 s
+    sync_api.expect(done).to_be_visible(timeout=PAGE_TIMEOUT_MS)  # to the start (~3 s; at most 30), then 6 s
     # "At rest" is also true while it still turns in place (seen beside a demo: 0.25 rad to go):
     # arrived means in place, facing +x, and not turning.
     watch.wait(lambda: watch.at_rest_at(ROBOT, 0.0, 0.0) and abs(watch.truth[ROBOT]["vel"][1]) < 0.02

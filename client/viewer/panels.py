@@ -250,9 +250,10 @@ class Panels:
         """Redraw the three plots from history rows (shape (N, len(HISTORY_COLUMNS)))."""
         if len(rows) < 2:
             rows = np.zeros((2, len(HISTORY_COLUMNS)))
-        step = max(1, len(rows) // _PLOT_POINTS)
+        step = max(1, -(-len(rows) // _PLOT_POINTS))
         rows = rows[::-step][::-1]  # decimated from the newest, so "now" is always drawn
         t = rows[:, _COL["t"]] - rows[-1, _COL["t"]]
+        rows = rows.astype(np.float32)  # half the bytes to the page (the plots were 3/4 of its traffic)
         c = lambda name: rows[:, _COL[name]]  # noqa: E731
         self.plot_err.data = (t, c("e_xy"), c("e_h"))
         self.plot_vel.data = (t, c("v"), c("v_ref"), c("w"), c("w_ref"))

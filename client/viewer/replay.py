@@ -42,7 +42,7 @@ log = logging.getLogger("racbot.viewer")
 
 FIG3A_ANCHOR = (-3.0, 2.0)  # the cable's anchor in ``fig3a_setpoint``
 FIG3_SPEED_MPS = 0.3
-START_TIMEOUT_S = 20.0
+START_TIMEOUT_S = 30.0  # to the start: a loaded machine's robot can take longer than a quiet one's 3 s
 _PROGRESS_PERIOD_S = 0.2
 STEP_UNITS = {"position": POSE_UNITS, "velocity": ("m/s", "rad"), "halt": (), "block": ("s",), "hide": ("s",),
               "drag": ("N", "m", "m", "s"), "clear": ()}
