@@ -37,10 +37,12 @@ Safety, whatever the reference, the estimate or the clock do
 - a setPosition (or a halt's hold) whose reference runs more than
   ``replan_lag_m`` from the estimate (or ``replan_lag_rad`` in heading while
   the path runs) is planned again from the estimate (``Snapshot.replans``);
-- dt is clamped; a gap between ticks longer than ``stall_s`` drops the
-  running command and brakes (its ``halted`` event says so); shorter gaps
-  count in real time for braking, and the recent worst one widens the
-  field boundary's lag (a starved loop still stops inside the field);
+- the control law's dt is clamped; a gap between ticks longer than ``stall_s``
+  drops the running command and brakes (its ``halted`` event says so); shorter
+  gaps count in real time for the output's rate limits (up to 0.1 s when gaining
+  speed or turning, so a starved loop keeps up with its path) and for braking,
+  and the recent worst one widens the field boundary's lag (a starved loop still
+  stops inside the field);
 - an encoder jump is dropped and the count window re-baselined in every mode;
 - ``fault`` holds the wheels (``TickResult.brake``) and says why
   (``Snapshot.fault_reason``);
@@ -137,6 +139,14 @@ _ARRIVAL_DWELL_S = 0.1
 # with this time constant once the ticks come on time again (s).
 _LAG_PER_GAP = 2.0
 _GAP_PEAK_DECAY_S = 2.0
+# The output's rate limits (and the derivative fed forward from it) count the real time since the
+# last tick, up to this (s): a tick that comes late may change the desired velocities by what
+# a_max, d_max and alpha_max allow over the time that passed, so a starved loop's output keeps
+# up with a path planned at those limits.  Counted in the control law's clamped dt (two periods),
+# a loop ticking every 20-40 ms gained speed at a fifth of a_max, fell 0.1 m behind its path,
+# was planned again from where it was, and again, and never arrived.  Beyond this a gap ramps
+# the output as if this long had passed (and past ``safety.stall_s`` the command is dropped).
+_RATE_STEP_MAX_S = 0.1
 # The loop delay (from computing a torque to a tick that sees a sample taken under it: measured
 # where the drive echoes the torque's stamp; else guessed as twice the encoder sample's age at
 # the tick, the torque's way out taken as long as the sample's way back) is followed by a filter
@@ -613,7 +623,7 @@ class Controller:
         gap = (now_s - last_tick) if last_tick is not None else self._period_s
         stalled = last_tick is not None and (gap > self._stall_s or gap < -self._stall_s)
         dt = self._dt_min if gap < self._dt_min else (self._dt_max if gap > self._dt_max else gap)
-        step = 0.0 if gap < 0.0 else (self._dt_max if gap > self._dt_max else gap)  # for the rate limits
+        step = 0.0 if gap < 0.0 else (_RATE_STEP_MAX_S if gap > _RATE_STEP_MAX_S else gap)  # for the rate limits
         self._last_t = now_s
         # The loop's recent worst gap between ticks (decaying over _GAP_PEAK_DECAY_S) sets the boundary's
         # lag, and a brake loses speed in real time: a starved loop gets few ticks to brake in.
@@ -784,7 +794,7 @@ class Controller:
         # reference's own speed while it brakes from above it), the field boundary, the rates.
         self.limiter.lag(_LAG_PER_GAP * self._gap_peak)
         v_d, w_d = self.limiter.limit(v_d, w_d, ref.v, ref.w, here, step, brake_step)
-        vd_rate, wd_rate = self._rates(v_d, w_d, ref, dt)
+        vd_rate, wd_rate = self._rates(v_d, w_d, ref, step if step > dt else dt)
 
         force = self.channel_v.output(v_fb, v_d, vd_rate)
         moment = self.channel_w.output(w_fb, w_d, wd_rate)

@@ -47,9 +47,9 @@ the turn towards a goal a few millimetres to the side never overshoots.
   ``d = d_max`` after ``τ`` of loop lag stops within ``D`` (``v τ + v²/2d = D``).
   Driving along or away from an edge is not slowed;
 - rate: ``v_d`` gains speed at most at ``a_max`` and loses it at most at
-  ``d_max``, ``ω_d`` changes at most at ``alpha_max`` (per elapsed second:
-  the clamped step for gaining speed and turning, the real gap for losing
-  speed, so a loop that ticks late still brakes at ``d_max`` in real time).
+  ``d_max``, ``ω_d`` changes at most at ``alpha_max`` (per elapsed second of
+  real time, so a loop that ticks late still keeps up with its path and brakes
+  at ``d_max``; the controller caps the step for gaining speed and turning).
   The controller raises ``τ`` (:meth:`OutputLimiter.lag`) while its ticks
   come late.
   The rate limit acts last: a cap that drops (a turn towards an edge, a lower

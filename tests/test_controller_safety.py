@@ -537,6 +537,31 @@ def test_a_setvelocity_stops_inside_the_field_on_a_starved_loop(case, starved):
     assert np.abs(tab[:, 2]).max() <= Y_EDGE - MARGIN + 0.015, np.abs(tab[:, 2]).max()
 
 
+# Ticks in bursts between gaps, as a robot process gets them on a CPU-starved machine (the suite beside a
+# running demo on 2 cores: half the ticks over a period late, p99 lateness 35 ms).
+BURSTY = {"frozen 20 ms in 30 ms": (0.02, 0.03), "frozen 30 ms in 40 ms": (0.03, 0.04),
+          "frozen 60 ms in 100 ms": (0.06, 0.1)}
+
+
+@pytest.mark.parametrize("starved", BURSTY)
+def test_a_starved_loop_keeps_up_with_its_path_and_arrives(starved):
+    # 1.6 m and a quarter turn, 2.0 s on time.  Before the fix the output's rate limits counted the clamped
+    # dt (4 ms) whatever time had passed: the desired speed grew at a fifth of a_max, the robot fell 0.1 m
+    # behind its path and was planned again 12-22 times; it arrived after 9.9 s, or not within 12 s.
+    gap, period = BURSTY[starved]
+    target = Pose(1.0, 0.5, 1.5)
+    rig = Rig(Pose(-0.5, 0.0, 0.0), hold_s=CFG.safety.torque_hold_s).at(0.1, SetPosition(*target, seq=1))
+    t = 0.3
+    while t < 9.0:
+        rig.freeze(t, t + gap)
+        t += period
+    rig.run(9.0)
+    assert rig.event("arrived").t_s < 8.0
+    assert rig.ticks[-1].replans <= 1
+    x, y, h = rig.table()[-1, 1:4]
+    assert math.hypot(x - target.x, y - target.y) < 0.006 and abs(h - target.h) < 0.02
+
+
 @pytest.mark.parametrize("start, angle", [(Pose(-2.0, Y_EDGE - 0.15, 0.0), 0.0),   # along the edge
                                           (Pose(X_EDGE - 0.15, 0.0, math.pi), math.pi)],  # away from it
                          ids=["along an edge", "away from an edge"])
