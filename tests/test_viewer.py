@@ -162,6 +162,55 @@ def press(page, button: str) -> str:
 
 # --- without a browser: the pieces the page is drawn from ---------------------------------
 
+def test_a_page_gets_updates_while_every_render_takes_longer_than_its_period():
+    # A loaded machine: each render (here 80 ms of work holding the GIL) outlasts its 50 ms period.
+    # viser sends nothing while a render's atomic block is open; with the renders back to back the
+    # page got its first window and nothing after it, connected and without an error, for as long as
+    # the load lasted (the viewer tests beside a running demo: the page froze mid-module for good).
+    import asyncio
+    import threading
+
+    import viser
+    import websockets
+    from racbot.client.viewer.app import render_loop
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    label = server.gui.add_markdown("render 0")
+    renders = [0]
+
+    def slow_scene(now: float) -> None:
+        renders[0] += 1
+        label.content = f"render {renders[0]}"
+        t = time.perf_counter()
+        while time.perf_counter() - t < 0.08:
+            pass
+
+    stop = threading.Event()
+    thread = threading.Thread(target=render_loop, args=(server, 0.05, stop, slow_scene, lambda now: None))
+
+    async def windows_after_the_first(wanted: int, deadline_s: float) -> int:
+        url = f"ws://127.0.0.1:{server.get_port()}"
+        async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
+            await asyncio.wait_for(ws.recv(), deadline_s)  # the page's initial state
+            got, end = 0, time.monotonic() + deadline_s
+            while got < wanted and time.monotonic() < end:
+                try:
+                    await asyncio.wait_for(ws.recv(), max(0.01, end - time.monotonic()))
+                    got += 1
+                except asyncio.TimeoutError:
+                    break
+            return got
+
+    try:
+        thread.start()
+        got = asyncio.run(windows_after_the_first(5, 60.0))
+    finally:
+        stop.set()
+        thread.join(10)
+        server.stop()
+    assert got == 5, f"{got} updates reached the page in 60 s while {renders[0]} renders ran"
+
+
 def test_cov_ellipse_is_the_2_sigma_ellipse_magnified():
     from racbot.client.viewer.scene import COV_MAGNIFICATION, cov_ellipse
 

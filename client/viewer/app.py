@@ -48,6 +48,36 @@ DOTS_HZ = 10.0
 TRACK_HZ = 5.0
 PANEL_HZ = 4.0
 PLOT_HZ = 5.0
+# After each render the render thread waits at least this many periods, so viser's sender gets
+# to send what the render changed (it sends nothing while the render's atomic block is open).
+SEND_GAP_PERIODS = 0.5
+
+
+def render_loop(server: viser.ViserServer, period_s: float, stop: threading.Event,
+                scene: Callable[[float], None], panels: Callable[[float], None]) -> None:
+    """Render every ``period_s`` until ``stop``: ``scene(now)`` in one atomic block, then ``panels(now)``.
+
+    viser sends a page nothing while an atomic block is open, so after each render the loop
+    waits at least ``SEND_GAP_PERIODS`` of a period, and tells viser to send at once.  Renders
+    back to back (each longer than a period on a loaded machine) starved every page of every
+    update for as long as the load lasted: the page froze, connected and without an error.
+    A render that falls behind skips frames rather than bursting.
+    """
+    deadline = time.monotonic()
+    while not stop.is_set():
+        try:
+            now = time.monotonic()
+            with server.atomic():  # the scene's changes reach a page together
+                scene(now)
+            server.flush()
+            panels(now)
+        except Exception:
+            log.exception("rendering failed")
+        deadline += period_s
+        now = time.monotonic()
+        if now - deadline > period_s:
+            deadline = now
+        stop.wait(max(period_s * SEND_GAP_PERIODS, deadline - now))
 
 
 class Viewer:
@@ -190,18 +220,7 @@ class Viewer:
     # --- the render thread --------------------------------------------------------------------
 
     def _render_loop(self) -> None:
-        deadline = time.monotonic()
-        while not self._stop.is_set():
-            try:
-                with self.server.atomic():
-                    self._render(time.monotonic())
-            except Exception:
-                log.exception("rendering failed")
-            deadline += self._period_s
-            lag = time.monotonic() - deadline
-            if lag > self._period_s:
-                deadline += lag  # fell behind: skip frames rather than burst
-            self._stop.wait(max(0.0, deadline - time.monotonic()))
+        render_loop(self.server, self._period_s, self._stop, self._render_scene, self._render_panels)
 
     def _due_now(self, what: str, now: float, rate_hz: float) -> bool:
         if now < self._due[what]:
@@ -209,8 +228,8 @@ class Viewer:
         self._due[what] = now + 1.0 / rate_hz
         return True
 
-    def _render(self, now: float) -> None:
-        tel, p = self.telemetry, self.panels
+    def _render_scene(self, now: float) -> None:
+        tel = self.telemetry
         if tel.alive_n != self._alive_n:
             self._alive_n = tel.alive_n
             self._sync_robots(tel.alive_refs())
@@ -245,6 +264,9 @@ class Viewer:
             if self._ball is None:
                 self._ball = BallGlyph(self.server.scene)
             self._ball.update(tel.ball)
+
+    def _render_panels(self, now: float) -> None:
+        tel, p = self.telemetry, self.panels
         tel.flush_rejections()
         answers = tel.answers_since(self._answer_n)
         if answers:
