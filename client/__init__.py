@@ -14,6 +14,8 @@ which the robot server, the simulated field and the viewer share too;
 """
 
 from racbot.client.api import ConfigRefused, Field, Outcome, Robot, RobotRef, Team
+from racbot.wire.codec import EventKind, FieldPose, RobotMode
 from racbot.wire.net import NetConfig
 
-__all__ = ["ConfigRefused", "Field", "NetConfig", "Outcome", "Robot", "RobotRef", "Team"]
+__all__ = ["ConfigRefused", "EventKind", "Field", "FieldPose", "NetConfig", "Outcome", "Robot", "RobotMode",
+           "RobotRef", "Team"]

@@ -369,6 +369,25 @@ def test_state_and_event_callbacks(field: Field, caplog: pytest.LogCaptureFixtur
     assert "callback" in caplog.text and "a strategy bug" in caplog.text
 
 
+def test_states_and_events_come_typed_and_still_compare_as_their_wire_strings(field: Field) -> None:
+    # A strategy compares a mode or an event kind with an enum member (a typo is an AttributeError,
+    # not a comparison that is silently never true) and reads a pose by name; the wire's strings
+    # and tuples still compare equal, so code written against protocol.md keeps working.
+    from racbot.client import EventKind, FieldPose, RobotMode
+
+    robot = field.robot("blue", 0)
+    events: queue.SimpleQueue = queue.SimpleQueue()
+    robot.on_event(events.put)
+    state = robot.wait_state()
+    assert state.mode is RobotMode.IDLE and state.mode == "idle" and f"{state.mode}" == "idle"
+    assert isinstance(state.pose, FieldPose) and (state.pose.x, state.pose.y, state.pose.h) == state.pose == (0.0, 0.0, 0.0)
+    outcome = robot.halt()
+    event = _next_matching(events, lambda e: e.seq == outcome.seq)
+    assert event.kind is EventKind.ACCEPTED and event.kind == "accepted"
+    assert [kind.value for kind in EventKind] == list(wire.EVENT_KINDS)
+    assert [mode.value for mode in RobotMode] == list(wire.MODES)
+
+
 def test_blocking_inside_the_robots_own_event_callback_is_refused(field: Field) -> None:
     robot = field.robot("blue", 0)
     errors: queue.SimpleQueue = queue.SimpleQueue()

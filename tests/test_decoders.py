@@ -138,7 +138,8 @@ def outcome(name: str, data: bytes) -> Any:
         return exc
     assert isinstance(value, kind), (name, value)
     for leaf in _leaves(value):
-        assert leaf is None or type(leaf) in (str, bool, int, float), (name, leaf)
+        # Plain scalars, or the string enums a state's mode and an event's kind are decoded to.
+        assert leaf is None or type(leaf) in (str, bool, int, float, wire.RobotMode, wire.EventKind), (name, leaf)
         if type(leaf) is float:
             assert math.isfinite(leaf), (name, value)
         if type(leaf) is int:

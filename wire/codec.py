@@ -25,7 +25,8 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import MISSING, dataclass, field, fields
-from typing import Any, Mapping
+from enum import StrEnum
+from typing import Any, Mapping, NamedTuple
 
 import msgpack
 
@@ -55,8 +56,41 @@ COMMAND_FIELDS: dict[str, tuple[str, ...]] = {
     "dribble": ("on", "seq", "ver"),
 }
 
-MODES = ("idle", "position", "velocity", "halting", "halted", "fault")
-EVENT_KINDS = ("accepted", "rejected", "arrived", "halted", "timeout", "fault", "kicked")
+
+
+class RobotMode(StrEnum):
+    """A robot's command mode, ``State.mode``; each member is the string on the wire (``== "halted"`` holds)."""
+
+    IDLE = "idle"
+    POSITION = "position"
+    VELOCITY = "velocity"
+    HALTING = "halting"
+    HALTED = "halted"
+    FAULT = "fault"
+
+
+class EventKind(StrEnum):
+    """What an event reports, ``Event.kind``; each member is the string on the wire."""
+
+    ACCEPTED = "accepted"
+    REJECTED = "rejected"
+    ARRIVED = "arrived"
+    HALTED = "halted"
+    TIMEOUT = "timeout"
+    FAULT = "fault"
+    KICKED = "kicked"
+
+
+class FieldPose(NamedTuple):
+    """A pose in the field frame: ``x``, ``y`` (m, origin at the centre), heading ``h`` (rad, from +x)."""
+
+    x: float
+    y: float
+    h: float
+
+
+MODES = tuple(mode.value for mode in RobotMode)
+EVENT_KINDS = tuple(kind.value for kind in EventKind)
 DISTURBANCES = ("block_wheel", "hide", "push", "drag", "slip", "clear")
 
 
@@ -467,10 +501,10 @@ class State:
     t: float
     team: str
     id: int
-    mode: str
-    pose: tuple[float, float, float]
+    mode: RobotMode
+    pose: FieldPose
     vel: tuple[float, float]
-    target: tuple[float, float, float] | None
+    target: FieldPose | None
     localized: bool = True
     cov: tuple[float, ...] = ()
     ref: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
@@ -503,8 +537,9 @@ class State:
         d = _STATE_DEFAULTS
         return State(
             t=r.number("t"), team=r.text("team", TEAMS), id=r.integer("id", lo=0, hi=MAX_ROBOT_ID),
-            mode=r.text("mode", MODES), pose=r.numbers("pose", (3,)), vel=r.numbers("vel", (2,)),
-            target=r.numbers("target", (3,), nil=True), localized=r.boolean("localized"),
+            mode=RobotMode(r.text("mode", MODES)), pose=FieldPose(*r.numbers("pose", (3,))),
+            vel=r.numbers("vel", (2,)), target=_field_pose(r.numbers("target", (3,), nil=True)),
+            localized=r.boolean("localized"),
             cov=r.numbers("cov", (0, 9), d["cov"]), ref=r.numbers("ref", (5,), d["ref"]),
             error=r.numbers("error", (3,), d["error"]), vel_desired=r.numbers("vel_desired", (2,), d["vel_desired"]),
             torque=r.numbers("torque", (2,), d["torque"]), theta_v=r.numbers("theta_v", (3,), d["theta_v"]),
@@ -513,6 +548,10 @@ class State:
             loop=r.table("loop", default={}), fault_reason=r.text("fault_reason", default=None, nil=True),
             game=r.text("game", GAME_RULES, d["game"]),
         )
+
+
+def _field_pose(xyh: tuple[float, float, float] | None) -> FieldPose | None:
+    return None if xyh is None else FieldPose(*xyh)
 
 
 def _defaults(cls: type) -> dict[str, Any]:
@@ -528,7 +567,7 @@ class Event:
     """One message per accepted or rejected command, arrival, halt, timeout or fault."""
 
     t: float
-    kind: str
+    kind: EventKind
     seq: int | None
     reason: str
     command: str | None = None
@@ -552,7 +591,7 @@ class Event:
     def decode(data: bytes) -> "Event":
         """Every field this version knows is checked; fields it does not know are ignored."""
         r = _Reader(unpack(data, MAX_COMMAND_BYTES), "event", None, side="client")
-        return Event(r.number("t"), r.text("kind", EVENT_KINDS), r.integer("seq", None, nil=True),
+        return Event(r.number("t"), EventKind(r.text("kind", EVENT_KINDS)), r.integer("seq", None, nil=True),
                      r.text("reason"), r.text("command", COMMANDS, default=None, nil=True))
 
 
