@@ -14,6 +14,7 @@ panels and the commands (on a viser server without a page) run without them.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import math
 import os
@@ -209,6 +210,43 @@ def test_a_page_gets_updates_while_every_render_takes_longer_than_its_period():
         thread.join(10)
         server.stop()
     assert got == 5, f"{got} updates reached the page in 60 s while {renders[0]} renders ran"
+
+
+def test_a_stuck_render_is_logged_with_where_it_is_stuck(caplog):
+    # A render that never finishes freezes every page without an error: the viewer says so, and where.
+    import logging
+    import threading
+
+    from racbot.client.viewer.app import render_loop, watch_render
+
+    release, warned, stop = threading.Event(), threading.Event(), threading.Event()
+
+    def stuck_in_a_lock(now: float) -> None:
+        release.wait(120)
+
+    class Warned(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            if "render stuck" in record.getMessage():
+                warned.set()
+
+    handler = Warned()
+    logging.getLogger("racbot.viewer").addHandler(handler)
+    server = SimpleNamespace(atomic=contextlib.nullcontext, flush=lambda: None)
+    done = [time.monotonic()]
+    thread = threading.Thread(target=render_loop, args=(server, 0.05, stop, stuck_in_a_lock, lambda now: None, done))
+    watchdog = threading.Thread(target=watch_render, args=(thread, done, stop, 0.5))
+    try:
+        with caplog.at_level(logging.WARNING, logger="racbot.viewer"):
+            thread.start()
+            watchdog.start()
+            assert warned.wait(60), "no warning of the stuck render"
+    finally:
+        release.set()
+        stop.set()
+        thread.join(10)
+        watchdog.join(10)
+        logging.getLogger("racbot.viewer").removeHandler(handler)
+    assert "stuck_in_a_lock" in caplog.text
 
 
 def test_cov_ellipse_is_the_2_sigma_ellipse_magnified():

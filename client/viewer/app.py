@@ -27,6 +27,7 @@ import signal
 import sys
 import threading
 import time
+import traceback
 from typing import Any, Callable
 
 import viser
@@ -51,20 +52,26 @@ PLOT_HZ = 5.0
 # After each render the render thread waits at least this many periods, so viser's sender gets
 # to send what the render changed (it sends nothing while the render's atomic block is open).
 SEND_GAP_PERIODS = 0.5
+# A render that has not finished for this long is logged with the render thread's stack (s).
+RENDER_STALL_WARN_S = 10.0
 
 
 def render_loop(server: viser.ViserServer, period_s: float, stop: threading.Event,
-                scene: Callable[[float], None], panels: Callable[[float], None]) -> None:
+                scene: Callable[[float], None], panels: Callable[[float], None],
+                done: list[float] | None = None) -> None:
     """Render every ``period_s`` until ``stop``: ``scene(now)`` in one atomic block, then ``panels(now)``.
 
     viser sends a page nothing while an atomic block is open, so after each render the loop
     waits at least ``SEND_GAP_PERIODS`` of a period, and tells viser to send at once.  Renders
     back to back (each longer than a period on a loaded machine) starved every page of every
     update for as long as the load lasted: the page froze, connected and without an error.
-    A render that falls behind skips frames rather than bursting.
+    A render that falls behind skips frames rather than bursting.  ``done[0]``: when the last
+    render finished (for :func:`watch_render`).
     """
     deadline = time.monotonic()
     while not stop.is_set():
+        if done is not None:
+            done[0] = time.monotonic()
         try:
             now = time.monotonic()
             with server.atomic():  # the scene's changes reach a page together
@@ -78,6 +85,26 @@ def render_loop(server: viser.ViserServer, period_s: float, stop: threading.Even
         if now - deadline > period_s:
             deadline = now
         stop.wait(max(period_s * SEND_GAP_PERIODS, deadline - now))
+
+
+def watch_render(thread: threading.Thread, done: list[float], stop: threading.Event,
+                 stall_s: float = RENDER_STALL_WARN_S) -> None:
+    """Until ``stop``: warn, with the render thread's stack, once a render has not finished for ``stall_s``.
+
+    A stuck render freezes every page without an error; the warning says where it is stuck
+    (once a stall; again after a render has finished).
+    """
+    warned = False
+    while not stop.wait(stall_s / 4):
+        late = time.monotonic() - done[0]
+        if late < stall_s:
+            warned = False
+        elif not warned:
+            warned = True
+            frame = sys._current_frames().get(thread.ident or -1)
+            where = "".join(traceback.format_stack(frame)) if frame is not None else "(the thread has ended)\n"
+            log.warning("render stuck for %.0f s (the pages show nothing new meanwhile); the render thread is at:\n%s",
+                        late, where.rstrip())
 
 
 class Viewer:
@@ -135,8 +162,12 @@ class Viewer:
                                  lambda msg: self._disturb_pub.put(msg.encode()))
         self.commands.connect(self.server)
         self._subscribe()
+        self._render_done = [time.monotonic()]
         self._thread = threading.Thread(target=self._render_loop, name="racbot-viewer-render", daemon=True)
         self._thread.start()
+        self._watchdog = threading.Thread(target=watch_render, args=(self._thread, self._render_done, self._stop),
+                                          name="racbot-viewer-render-watch", daemon=True)
+        self._watchdog.start()
 
     @property
     def url(self) -> str:
@@ -220,7 +251,8 @@ class Viewer:
     # --- the render thread --------------------------------------------------------------------
 
     def _render_loop(self) -> None:
-        render_loop(self.server, self._period_s, self._stop, self._render_scene, self._render_panels)
+        render_loop(self.server, self._period_s, self._stop, self._render_scene, self._render_panels,
+                    self._render_done)
 
     def _due_now(self, what: str, now: float, rate_hz: float) -> bool:
         if now < self._due[what]:
