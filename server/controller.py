@@ -59,13 +59,12 @@ import math
 from collections import deque
 from itertools import chain, islice
 from dataclasses import dataclass
-from enum import Enum
 from typing import Iterable, NamedTuple
 
 from racbot.server.adaptive import AdaptiveChannel, ChannelParams
 from racbot.server.allocation import body_wrench, wheel_torques
-from racbot.wire.commands import (GAME_RULES, STOP_SPEED_MPS, Command, Dribble, Halt, Kick, SetPosition,
-                                  SetVelocity)
+from racbot.wire.commands import (GAME_RULES, STOP_SPEED_MPS, Command, Dribble, Halt, Kick, RobotMode,
+                                  SetPosition, SetVelocity)
 from racbot.server.geometry import Pose, VisionPose, pose_error, wrap_angle
 from racbot.server.config import ControllerConfig
 from racbot.server.estimator import EstimatorStats, PoseEstimator
@@ -74,13 +73,7 @@ from racbot.server.kinematic import OutputLimiter, TerminalRegulator, kanayama
 from racbot.server.planner import Planner, Reference
 
 
-class Mode(str, Enum):
-    IDLE = "idle"
-    POSITION = "position"
-    VELOCITY = "velocity"
-    HALTING = "halting"
-    HALTED = "halted"
-    FAULT = "fault"
+Mode = RobotMode  # the command modes are the wire's: ``State.mode`` reports them as they are
 
 
 # The members again as module constants, for the tick: looking a member up on an

@@ -25,13 +25,13 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import MISSING, dataclass, field, fields
-from enum import StrEnum
 from typing import Any, Mapping, NamedTuple
 
 import msgpack
 
 from racbot.wire.commands import (GAME_RULES, KICK_MAX_MPS, REFEREE_COMMANDS, REFEREE_SILENT_S,  # noqa: F401
-                                  STAGES, STOP_SPEED_MPS, Dribble, Halt, Kick, SetPosition, SetVelocity, game_rule)
+                                  STAGES, STOP_SPEED_MPS, Dribble, EventKind, Halt, Kick, RobotMode, SetPosition,
+                                  SetVelocity, game_rule)
 # The key expressions are the contract's too: re-exported, so ``codec.Keys`` is ``keys.Keys``.
 from racbot.wire.keys import (COMMANDS, DEFAULT_PREFIX, KEY_TABLE, MAX_ROBOT_ID, TEAMS, Keys,  # noqa: F401
                               _ELLIPSIS, _type_name, check_robot, describe)
@@ -56,29 +56,6 @@ COMMAND_FIELDS: dict[str, tuple[str, ...]] = {
     "dribble": ("on", "seq", "ver"),
 }
 
-
-
-class RobotMode(StrEnum):
-    """A robot's command mode, ``State.mode``; each member is the string on the wire (``== "halted"`` holds)."""
-
-    IDLE = "idle"
-    POSITION = "position"
-    VELOCITY = "velocity"
-    HALTING = "halting"
-    HALTED = "halted"
-    FAULT = "fault"
-
-
-class EventKind(StrEnum):
-    """What an event reports, ``Event.kind``; each member is the string on the wire."""
-
-    ACCEPTED = "accepted"
-    REJECTED = "rejected"
-    ARRIVED = "arrived"
-    HALTED = "halted"
-    TIMEOUT = "timeout"
-    FAULT = "fault"
-    KICKED = "kicked"
 
 
 class FieldPose(NamedTuple):

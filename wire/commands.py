@@ -11,6 +11,7 @@ Units: metres, radians, seconds, m/s.  ``None`` means "not given".
 from __future__ import annotations
 
 import math
+from enum import StrEnum
 from dataclasses import dataclass
 
 
@@ -24,6 +25,30 @@ def _finite(owner: object, **values: float | None) -> None:
             continue
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise CommandError(f"{type(owner).__name__}: {name} must be a finite number, got {value!r}")
+
+
+
+class RobotMode(StrEnum):
+    """A robot's command mode, ``State.mode``; each member is the string on the wire (``== "halted"`` holds)."""
+
+    IDLE = "idle"
+    POSITION = "position"
+    VELOCITY = "velocity"
+    HALTING = "halting"
+    HALTED = "halted"
+    FAULT = "fault"
+
+
+class EventKind(StrEnum):
+    """What an event reports, ``Event.kind``; each member is the string on the wire."""
+
+    ACCEPTED = "accepted"
+    REJECTED = "rejected"
+    ARRIVED = "arrived"
+    HALTED = "halted"
+    TIMEOUT = "timeout"
+    FAULT = "fault"
+    KICKED = "kicked"
 
 
 @dataclass(frozen=True, slots=True)
