@@ -57,7 +57,6 @@ COMMAND_FIELDS: dict[str, tuple[str, ...]] = {
 }
 
 
-
 class FieldPose(NamedTuple):
     """A pose in the field frame: ``x``, ``y`` (m, origin at the centre), heading ``h`` (rad, from +x)."""
 

@@ -27,7 +27,6 @@ def _finite(owner: object, **values: float | None) -> None:
             raise CommandError(f"{type(owner).__name__}: {name} must be a finite number, got {value!r}")
 
 
-
 class RobotMode(StrEnum):
     """A robot's command mode, ``State.mode``; each member is the string on the wire (``== "halted"`` holds)."""
 

@@ -65,8 +65,8 @@ def render_loop(server: viser.ViserServer, period_s: float, stop: threading.Even
     waits at least ``SEND_GAP_PERIODS`` of a period, and tells viser to send at once.  Renders
     back to back (each longer than a period on a loaded machine) starved every page of every
     update for as long as the load lasted: the page froze, connected and without an error.
-    A render that falls behind skips frames rather than bursting.  ``done[0]``: when the last
-    render finished (for :func:`watch_render`).
+    A render that falls behind skips frames rather than bursting.  ``done[0]``: when the render
+    under way started, set after the previous one and its wait (for :func:`watch_render`).
     """
     deadline = time.monotonic()
     while not stop.is_set():
