@@ -212,6 +212,61 @@ def test_a_page_gets_updates_while_every_render_takes_longer_than_its_period():
     assert got == 5, f"{got} updates reached the page in 60 s while {renders[0]} renders ran"
 
 
+def test_a_page_whose_sender_missed_its_wake_up_still_gets_the_next_renders():
+    # viser wakes its sender by setting an asyncio.Event from the thread that queues a message.
+    # asyncio.Event is not thread-safe: a set() between the sender's check and its wait leaves the
+    # event set and the sender asleep, and every later set() is a no-op. Beside a 3 v 3 demo the
+    # test page then froze for good, connected: not one byte in 20 s while the render thread ran,
+    # until a second websocket client connected and woke the first. Here that state is made on
+    # purpose (the sender parked, the event set behind its back) and the renders must still arrive.
+    import asyncio
+    import threading
+
+    import viser
+    import websockets
+    from racbot.client.viewer.app import render_loop
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    label = server.gui.add_markdown("render 0")
+    renders = [0]
+
+    def scene(now: float) -> None:
+        renders[0] += 1
+        label.content = f"render {renders[0]}"
+
+    stop = threading.Event()
+    thread = threading.Thread(target=render_loop, args=(server, 0.05, stop, scene, lambda now: None))
+    event = server._websock_server._broadcast_buffer.message_event
+
+    async def windows_after_a_lost_wake_up(wanted: int, deadline_s: float) -> int:
+        url = f"ws://127.0.0.1:{server.get_port()}"
+        async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
+            await asyncio.wait_for(ws.recv(), deadline_s)  # the page's initial state
+            end = time.monotonic() + deadline_s
+            while not (event._waiters and not event.is_set()):  # the sender parked, waiting for a message
+                assert time.monotonic() < end, "viser's sender never waited for a message"
+                await asyncio.sleep(0.01)
+            event._value = True  # what the racing set() leaves: set, and nobody woken
+            thread.start()
+            got = 0
+            while got < wanted and time.monotonic() < end:
+                try:
+                    await asyncio.wait_for(ws.recv(), max(0.01, end - time.monotonic()))
+                    got += 1
+                except asyncio.TimeoutError:
+                    break
+            return got
+
+    try:
+        got = asyncio.run(windows_after_a_lost_wake_up(5, 60.0))
+    finally:
+        stop.set()
+        if thread.is_alive():
+            thread.join(10)
+        server.stop()
+    assert got == 5, f"{got} updates reached the page in 60 s while {renders[0]} renders ran"
+
+
 def test_a_stuck_render_is_logged_with_where_it_is_stuck(caplog):
     # A render that never finishes freezes every page without an error: the viewer says so, and where.
     import logging

@@ -62,9 +62,10 @@ def render_loop(server: viser.ViserServer, period_s: float, stop: threading.Even
     """Render every ``period_s`` until ``stop``: ``scene(now)`` in one atomic block, then ``panels(now)``.
 
     viser sends a page nothing while an atomic block is open, so after each render the loop
-    waits at least ``SEND_GAP_PERIODS`` of a period, and tells viser to send at once.  Renders
-    back to back (each longer than a period on a loaded machine) starved every page of every
-    update for as long as the load lasted: the page froze, connected and without an error.
+    waits at least ``SEND_GAP_PERIODS`` of a period, tells viser to send at once and wakes its
+    senders (:func:`wake_senders`).  Renders back to back (each longer than a period on a
+    loaded machine) starved every page of every update for as long as the load lasted: the
+    page froze, connected and without an error.
     A render that falls behind skips frames rather than bursting.  ``done[0]``: when the render
     under way started, set after the previous one and its wait (for :func:`watch_render`).
     """
@@ -80,11 +81,43 @@ def render_loop(server: viser.ViserServer, period_s: float, stop: threading.Even
             panels(now)
         except Exception:
             log.exception("rendering failed")
+        wake_senders(server)
         deadline += period_s
         now = time.monotonic()
         if now - deadline > period_s:
             deadline = now
         stop.wait(max(period_s * SEND_GAP_PERIODS, deadline - now))
+
+
+def wake_senders(server: Any) -> None:
+    """Wake viser's senders from their own event loop: a lost wake-up then costs a page one render.
+
+    viser (1.1.1) wakes a page's sender by setting an ``asyncio.Event`` from whichever thread
+    queues a message, and ``asyncio.Event`` is not thread-safe.  A ``set()`` that lands between
+    the sender's check and its wait leaves the event set and the sender asleep; every later
+    ``set()`` is then a no-op, and every page (the broadcast buffer is shared) gets nothing more,
+    connected and without an error, until another page connects.  Beside a 3 v 3 demo: not one
+    byte in 20 s while the render thread ran.  Here each set event is cleared and set again on
+    the loop's own thread, which wakes whoever waits on it.  Without the viser internals this
+    reaches for (another viser), it does nothing.
+    """
+    loop = getattr(server, "get_event_loop", lambda: None)()
+    websock = getattr(server, "_websock_server", None)
+    if loop is None or websock is None:
+        return
+
+    def rewake() -> None:
+        clients = getattr(websock, "_client_state_from_id", {}).values()
+        buffers = [getattr(websock, "_broadcast_buffer", None), *(getattr(c, "message_buffer", None) for c in clients)]
+        for event in (getattr(b, "message_event", None) for b in buffers):
+            if event is not None and event.is_set():
+                event.clear()
+                event.set()
+
+    try:
+        loop.call_soon_threadsafe(rewake)
+    except RuntimeError:  # the server has stopped: nothing left to wake
+        pass
 
 
 def watch_render(thread: threading.Thread, done: list[float], stop: threading.Event,
