@@ -58,13 +58,16 @@ class RobotParams:
     coulomb_moment_nm: float = 0.01
     motor_time_constant_s: float = 0.004
     encoder_counts_per_rev: int = 14746
+    # The motors' no-load speed through the gear, at the wheel: the robot's top speed is
+    # wheel_radius_m times this (what a speed limit may ask for at most).
+    wheel_speed_max_radps: float = 80.0
 
     def __post_init__(self) -> None:
         _check(
             self,
             positive=(
                 "mass_kg", "inertia_kgm2", "wheel_radius_m", "wheel_base_m",
-                "body_radius_m", "torque_max_nm", "encoder_counts_per_rev",
+                "body_radius_m", "torque_max_nm", "encoder_counts_per_rev", "wheel_speed_max_radps",
             ),
             non_negative=(
                 "viscous_linear_nspm", "viscous_angular_nmsprad", "coulomb_force_n",
@@ -83,6 +86,11 @@ class RobotParams:
     def force_max_n(self) -> float:
         """Largest body force, both wheels at the torque limit."""
         return 2 * self.torque_max_nm / self.wheel_radius_m
+
+    @property
+    def speed_max_mps(self) -> float:
+        """The robot's top speed: the wheels at the motors' no-load speed."""
+        return self.wheel_speed_max_radps * self.wheel_radius_m
 
     @property
     def metres_per_count(self) -> float:
@@ -310,6 +318,7 @@ class ControllerConfig:
         _check(self, positive=("control_rate_hz",))
         if self.safety.stall_s <= self.safety.dt_max_periods / self.control_rate_hz:
             raise ConfigError("safety.stall_s must exceed the largest dt (dt_max_periods control periods)")
+        check_bounds(self)
 
     def replace(self, **sections: Any) -> "ControllerConfig":
         """A copy with some sections replaced (each a dataclass or a mapping of changes)."""
@@ -323,6 +332,95 @@ class ControllerConfig:
 
 
 _SECTIONS = {f.name: f for f in fields(ControllerConfig) if f.name != "control_rate_hz"}
+
+
+# -- physical bounds of what may change while the robot runs --------------------------------
+
+HALT_STILL_S = 2.0   # the SSL's promise: every robot still within 2 s of a HALT
+HALT_BRAKE_S = 1.5   # of which braking from v_max at d_max may take this much (the rest: loop, motors)
+_G_MPS2 = 9.81
+_LEARNING_RATE_MAX_X = 100.0  # adaptive.eps_*: at most this many times the shipped rate
+_DAMPING_MIN, _DAMPING_MAX = 0.2, 5.0  # of the lateral loop, ζ = k_h / (2 √k_y)
+
+
+def bounds(cfg: ControllerConfig) -> dict[str, tuple[float, float, str | tuple[str, str]]]:
+    """``{"section.key": (low, high, why)}`` for every key a running robot's config may change.
+
+    The bounds follow from the robot's body and motors (``robot.*``), the control rate and the
+    SSL's 2 s HALT; a gain's bound from the loop it sits in.  A low bound of 0 excludes 0 where
+    the key must be positive (the sections' own checks).  ``why``: one reason for both bounds,
+    or ``(why_low, why_high)``.
+    """
+    rb, lim, kin, ada = cfg.robot, cfg.limits, cfg.kinematic, cfg.adaptive
+    accel = rb.force_max_n / rb.mass_kg
+    top = rb.speed_max_mps
+    turn = 2 * top / rb.wheel_base_m
+    cascade_v = f"a loop faster than the speed loop it drives (adaptive.lambda_v_ps = {ada.lambda_v_ps:g}/s) is unstable"
+    cascade_w = f"a loop faster than the turn loop it drives (adaptive.lambda_w_ps = {ada.lambda_w_ps:g}/s) is unstable"
+    discrete = (f"λ × the control period at most 0.5, a quarter of the discrete loop's stability limit "
+                f"(at {cfg.control_rate_hz:g} Hz)")
+    shipped = AdaptiveGains()
+    out: dict[str, tuple[float, float, str | tuple[str, str]]] = {
+        "limits.v_max_mps": (0.0, top, "the robot's top speed (robot.wheel_speed_max_radps × wheel_radius_m)"),
+        "limits.a_max_mps2": (0.0, accel, "both wheels at robot.torque_max_nm"),
+        "limits.d_max_mps2": (lim.v_max_mps / HALT_BRAKE_S, accel,
+                              (f"braking from limits.v_max_mps must take at most {HALT_BRAKE_S:g} s, so a HALT "
+                               f"leaves the robot still within {HALT_STILL_S:g} s", "both wheels at robot.torque_max_nm")),
+        "limits.w_max_radps": (0.0, turn, "the wheels at the robot's top speed, in opposite directions"),
+        "limits.alpha_max_radps2": (0.0, rb.force_max_n * rb.half_base_m / rb.inertia_kgm2,
+                                    "both wheels at robot.torque_max_nm, in opposite directions"),
+        "limits.a_lat_max_mps2": (0.0, _G_MPS2, "1 g: more needs tyres gripping with a friction above 1"),
+        "kinematic.k_x_ps": (0.0, ada.lambda_v_ps, cascade_v),
+        "kinematic.k_rho_ps": (0.0, ada.lambda_v_ps, cascade_v),
+        "kinematic.k_h0_radps": (0.0, ada.lambda_w_ps, cascade_w),
+        "kinematic.lateral_bandwidth_max_radps": (0.0, ada.lambda_w_ps, cascade_w),
+        "kinematic.k_alpha_ps": (0.0, ada.lambda_w_ps, cascade_w),
+        "kinematic.k_hold_h_radps": (0.0, ada.lambda_w_ps, cascade_w),
+        "kinematic.k_y_pm2": ((kin.k_h_pm / (2 * _DAMPING_MAX)) ** 2, (kin.k_h_pm / (2 * _DAMPING_MIN)) ** 2,
+                              f"the lateral loop's damping k_h / (2 √k_y) within [{_DAMPING_MIN:g}, {_DAMPING_MAX:g}]"),
+        "kinematic.k_h_pm": (2 * _DAMPING_MIN * math.sqrt(kin.k_y_pm2), 2 * _DAMPING_MAX * math.sqrt(kin.k_y_pm2),
+                             f"the lateral loop's damping k_h / (2 √k_y) within [{_DAMPING_MIN:g}, {_DAMPING_MAX:g}]"),
+        "kinematic.k_theta": (0.0, 10.0, "above 10 the heading term drowns the terminal approach"),
+        "kinematic.terminal_radius_m": (0.0, 0.5, "the terminal regulator is for the last centimetres"),
+        "kinematic.terminal_v_max_mps": (0.0, lim.v_max_mps, "at most limits.v_max_mps"),
+        "kinematic.terminal_w_max_radps": (0.0, lim.w_max_radps, "at most limits.w_max_radps"),
+        "kinematic.blend_time_s": (0.0, 1.0, "a blend into the regulator longer than 1 s is a second path"),
+        "kinematic.hold_position_m": (0.0, 0.05, "a deadband, not a second tolerance"),
+        "kinematic.hold_heading_rad": (0.0, 0.1, "a deadband, not a second tolerance"),
+        "kinematic.resume_position_m": (0.0, 0.1, "a deadband, not a second tolerance"),
+        "kinematic.resume_heading_rad": (0.0, 0.2, "a deadband, not a second tolerance"),
+        "adaptive.lambda_v_ps": (0.0, 0.5 * cfg.control_rate_hz, discrete),
+        "adaptive.lambda_w_ps": (0.0, 0.5 * cfg.control_rate_hz, discrete),
+        "adaptive.bound_low": (0.05, 1.0, "a learned inertia or friction between 5 % and 100 % of the nominal"),
+        "adaptive.bound_high": (1.0, 20.0, "a learned inertia or friction at most 20 times the nominal"),
+        "adaptive.bias_max_fraction": (0.0, 1.0, "a learned bias takes at most the whole torque"),
+        "adaptive.delay_design_s": (0.0, 0.2, "a loop delayed 0.2 s is stalled, not slow"),
+        "field.length_m": (1.0, 24.0, "up to twice the SSL's largest field (division A, 12 m)"),
+        "field.width_m": (1.0, 18.0, "up to twice the SSL's largest field (division A, 9 m)"),
+        "field.boundary_m": (0.0, 2.0, "a boundary strip of at most 2 m"),
+        "field.goal_width_m": (0.0, cfg.field.width_m, "narrower than the field"),
+        "field.goal_depth_m": (0.0, 1.0, "a goal at most 1 m deep"),
+        "tolerance.position_m": (0.0, 0.1, "arrived within 10 cm at most"),
+        "tolerance.heading_rad": (0.0, 0.35, "arrived within 20° at most"),
+        "tolerance.speed_mps": (0.0, 0.5, "still means below 0.5 m/s at most"),
+    }
+    for name in ("eps_inertia_v", "eps_friction_v", "eps_bias_v", "eps_inertia_w", "eps_friction_w", "eps_bias_w"):
+        out[f"adaptive.{name}"] = (0.0, _LEARNING_RATE_MAX_X * getattr(shipped, name),
+                                   f"at most {_LEARNING_RATE_MAX_X:g} times the shipped rate: faster learning chases "
+                                   f"the noise")
+    return out
+
+
+def check_bounds(cfg: ControllerConfig) -> None:
+    """ConfigError naming the first value outside its physical bound (:func:`bounds`), and why."""
+    flat = flatten(cfg)
+    for key, (low, high, why) in bounds(cfg).items():
+        value = flat[key]
+        why_low, why_high = (why, why) if isinstance(why, str) else why
+        if value < low:
+            raise ConfigError(f"{key} = {value:g} is below {low:.4g}: {why_low}")
+        if value > high:
+            raise ConfigError(f"{key} = {value:g} is above {high:.4g}: {why_high}")
 
 
 def _build(cls: type, table: Mapping[str, Any], base: Any | None = None) -> Any:

@@ -750,6 +750,23 @@ def test_a_referee_halt_brakes_a_running_robot_within_two_seconds_and_refuses_mo
     assert math.hypot(x - 1.0, y - 0.5) < 0.01
 
 
+def test_the_softest_braking_a_config_may_ask_for_still_stops_a_robot_within_two_seconds_of_a_halt():
+    # A client once set limits.d_max_mps2 to 0.25 and blue's own halt took 3.95 s and 1.99 m. The config's
+    # bounds refuse a deceleration below the one that keeps the SSL's 2 s; at that lowest one, a HALT from
+    # v_max along +x still leaves the robot still within 2 s, in ground truth.
+    from racbot.server.config import HALT_BRAKE_S, bounds, with_changes
+
+    softest = bounds(CFG)["limits.d_max_mps2"][0]
+    assert softest == pytest.approx(LIM.v_max_mps / HALT_BRAKE_S)
+    with pytest.raises(ConfigError, match="still within 2 s"):
+        with_changes(CFG, {"limits.d_max_mps2": softest * 0.99})
+    rig = Rig(Pose(-3.5, 0.0, 0.0), config=with_changes(CFG, {"limits.d_max_mps2": softest}))
+    rig.at(0.1, SetVelocity(LIM.v_max_mps, 0.0, seq=1, ttl_s=5.0)).call(1.5, _obey("halt")).run(4.0)
+    assert abs(rig.state_at(1.5)[4]) > 0.95 * LIM.v_max_mps  # at full speed when the HALT came
+    still = rig.after(3.5)
+    assert np.abs(still[:, 4]).max() < 0.01 and np.ptp(still[:, 1]) < 0.005
+
+
 @pytest.mark.parametrize("rule", ["stop", "silent"])
 def test_a_referee_stop_caps_a_running_move_and_new_commands_at_the_stop_speed(rule):
     # A setPosition across the field at v_max (2 m/s); STOP (or a referee gone silent) at 1.2 s.

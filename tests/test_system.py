@@ -235,6 +235,8 @@ def test_cli_send_and_config(net, watch):
     assert out.returncode == 1 and "exceeds the robot's limit" in out.stdout + out.stderr
     out = run("blue/0", "config", "limits.v_max_mps=1.5")
     assert out.returncode == 0 and '"ok": true' in out.stdout
+    out = run("blue/0", "config", "limits.v_max_mps=10")  # past the motors: refused, and says why
+    assert out.returncode == 1 and "above 2: the robot's top speed" in out.stdout + out.stderr, (out.stdout, out.stderr)
     out = run("blue/0", "config", "robot.mass_kg=3")
     assert out.returncode == 1 and "cannot change while the robot runs" in out.stdout + out.stderr
     out = run("list")
