@@ -173,7 +173,8 @@ class Watch:
                          f"torque {[round(v, 3) for v in s.get('torque', ())]} truth "
                          f"{[round(v, 3) for v in truth.get('pose', ())]} v {truth.get('vel')} "
                          f"ticks {loop.get('ticks')} overruns {loop.get('overruns')} "
-                         f"late p99 {loop.get('lateness_p99')}")
+                         f"late p99 {loop.get('lateness_p99')} loop_delay {loop.get('loop_delay')} "
+                         f"vision_age {s.get('vision_age')} gating {s.get('gating')}")
         return " | ".join(parts) or "no robot state received"
 
     def event(self, robot: str, kind: str, seq=None, since: int = 0, timeout: float = TIMEOUT_S) -> dict:

@@ -202,7 +202,10 @@ def test_a_robot_frozen_mid_drive_resumes_nothing_stale(net, watch):
     said = [(e["kind"], e["seq"], e["reason"][:80]) for r, e in watch.events[start:] if r == robot]
     speeds = [round(abs(s["vel"][0]), 2) for s in after]
     assert max(speeds) < 0.3, f"{robot} moved after the freeze: speeds {speeds}; said {said}"
-    assert _travel(after) < 0.05, f"{robot} travelled {_travel(after):.3f} m after the freeze; said {said}"
+    track = [(round(s["t"] - after[0]["t"], 3), [round(v, 4) for v in s["pose"]], [round(v, 3) for v in s["vel"]])
+             for s in after[::5]]
+    assert _travel(after) < 0.05, (f"{robot} travelled {_travel(after):.3f} m after the freeze; said {said}; "
+                                   f"truth (t, pose, vel), every 5th: {track}; {watch.describe()}")
     assert watch.states[robot]["mode"] == "halted"
     assert time.monotonic() - resumed < TIMEOUT_S
 

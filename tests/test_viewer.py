@@ -622,7 +622,8 @@ def test_go_button_drives_blue0_there_in_ground_truth(page, watch):
     # Arrived by its own account (position and heading; "at rest" alone is also true while it turns in place).
     watch.wait(lambda: watch.at_rest_at(ROBOT, -0.8, 0.6) and watch.states[ROBOT]["arrived"]
                and tuple(watch.states[ROBOT]["target"] or ()) == (-0.8, 0.6, 0.5), ARRIVAL_S, "blue/0 arrived at (-0.8, 0.6)")
-    assert abs(math.remainder(watch.truth[ROBOT]["pose"][2] - 0.5, 2 * math.pi)) < math.radians(2)
+    heading_error = math.remainder(watch.truth[ROBOT]["pose"][2] - 0.5, 2 * math.pi)
+    assert abs(heading_error) < math.radians(2), f"arrived {heading_error:.3f} rad off in truth: {watch.describe()}"
 
 
 def _field_green(page):
