@@ -157,6 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
     from racbot.client.demo import add_demo_args
     from racbot.client.referee import add_referee_args
     from racbot.client.scrimmage import add_scrimmage_args
+    from racbot.client.secure import add_secure_args
     from racbot.client.strategy import add_strategy_args
     from racbot.client.send import add_send_args
     from racbot.client.viewer import add_view_args
@@ -199,6 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
                         epilog=_EXAMPLES["router"], formatter_class=argparse.RawDescriptionHelpFormatter)
     add_net_args(rt, listen_default=True)
     rt.set_defaults(func=_router)
+    add_secure_args(sub)
     sc = sub.add_parser("scenario", help="run one of the paper's experiments in lockstep simulation",
                         epilog=_EXAMPLES["scenario"], formatter_class=argparse.RawDescriptionHelpFormatter)
     sc.add_argument("name", nargs="?", help="scenario name (see --list)")

@@ -12,7 +12,7 @@ import subprocess
 import sys
 import threading
 import time
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import msgpack
 import zenoh
@@ -63,11 +63,12 @@ class Network:
     """``racbot field`` listening on a free loopback port, and one ``racbot robot`` per robot.
 
     ``per_team``: one ``racbot robot --team T --id 0,1,...`` process a team instead (``robots`` then maps
-    each robot to its team's process).
+    each robot to its team's process).  ``extra_robot_args``: more arguments for one robot's process
+    (e.g. its credentials' ``--zenoh-config``).
     """
 
     def __init__(self, robots: Sequence[tuple[str, int]], extra_field_args: Sequence[str] = (),
-                 per_team: bool = False) -> None:
+                 per_team: bool = False, extra_robot_args: Mapping[tuple[str, int], Sequence[str]] = {}) -> None:
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         spec = ",".join(f"{team}:{rid}" for team, rid in robots)
@@ -83,7 +84,8 @@ class Network:
                 self.robots = {(team, rid): procs[team] for team, rid in robots}
             else:
                 self.robots = {(team, rid): self._start(["robot", "--team", team, "--id", str(rid),
-                                                         "--connect", self.endpoint], "drive field")
+                                                         "--connect", self.endpoint,
+                                                         *extra_robot_args.get((team, rid), ())], "drive field")
                                for team, rid in robots}
             for proc in set(self.robots.values()):
                 proc.wait_ready()
@@ -104,8 +106,9 @@ class Network:
 class Watch:
     """Raw Zenoh subscriber to truth, events and states, with waits on conditions."""
 
-    def __init__(self, endpoint: str) -> None:
-        conf = zenoh.Config()
+    def __init__(self, endpoint: str, zenoh_config: str | None = None) -> None:
+        """``zenoh_config``: a Zenoh config file to join with (credentials, ``racbot secure init``)."""
+        conf = zenoh.Config.from_file(zenoh_config) if zenoh_config else zenoh.Config()
         conf.insert_json5("mode", '"client"')
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("transport/shared_memory/enabled", "false")
