@@ -304,6 +304,15 @@ def test_a_stuck_render_is_logged_with_where_it_is_stuck(caplog):
     assert "stuck_in_a_lock" in caplog.text
 
 
+def test_a_viewer_served_beyond_this_machine_says_anyone_can_steer_the_robots():
+    from racbot.client.viewer.options import exposure_warning
+
+    assert exposure_warning("127.0.0.1") is None and exposure_warning("::1") is None
+    assert exposure_warning("localhost") is None
+    for host in ("0.0.0.0", "192.168.1.20", "fieldpc.local"):
+        assert "anyone who reaches it can steer the robots" in exposure_warning(host)
+
+
 def test_cov_ellipse_is_the_2_sigma_ellipse_magnified():
     from racbot.client.viewer.scene import COV_MAGNIFICATION, cov_ellipse
 

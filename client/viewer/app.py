@@ -36,7 +36,7 @@ import zenoh
 from racbot.wire import codec as wire
 from racbot.client.api import Field, RobotRef
 from racbot.wire.net import NetConfig, command_publisher, net_from_args, open_session
-from racbot.client.viewer.options import DEFAULT_PORT, DEFAULT_RENDER_HZ, claim_port
+from racbot.client.viewer.options import DEFAULT_PORT, DEFAULT_RENDER_HZ, claim_port, exposure_warning
 from racbot.client.viewer.commands import Commands
 from racbot.client.viewer.model import Telemetry
 from racbot.client.viewer.panels import Panels, field_table, robot_status
@@ -395,6 +395,8 @@ def main(args: argparse.Namespace) -> int:
         if args.port is None and viewer.server.get_port() != DEFAULT_PORT:
             print(f"racbot view: port {DEFAULT_PORT} is taken; serving on {viewer.server.get_port()}",
                   file=sys.stderr, flush=True)
+        if (warning := exposure_warning(args.host)) is not None:
+            print(f"racbot view: warning: {warning}", file=sys.stderr, flush=True)
         print(f"viewer: {viewer.url}", file=sys.stderr, flush=True)
         stop.wait()
     finally:

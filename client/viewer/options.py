@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import socket
 
 from racbot.wire.net import add_net_args
@@ -37,6 +38,19 @@ def add_view_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--render-rate", type=float, default=DEFAULT_RENDER_HZ, metavar="HZ",
                    help=f"scene updates per second at most (default {DEFAULT_RENDER_HZ:g})")
     add_net_args(p)
+
+
+def exposure_warning(host: str) -> str | None:
+    """What to tell the user when the page is served beyond this machine (None on loopback)."""
+    try:
+        loopback = host == "localhost" or ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name: it may resolve anywhere
+        loopback = False
+    if loopback:
+        return None
+    return (f"serving on {host}, not only to this machine: anyone who reaches it can steer the robots "
+            f"from the page (the default is 127.0.0.1; on a secured field join with viewer credentials, "
+            f"--zenoh-config DIR/viewer.json5)")
 
 
 def claim_port(host: str, port: int, fallback: bool = False) -> int:
