@@ -209,11 +209,16 @@ def test_racbot_field_on_mujoco_serves_robots_that_arrive_and_cannot_pass_each_o
                 while time.monotonic() < deadline:  # watch the contact for 3 s
                     blue_t, yellow_t = watch.truth["blue/0"], watch.truth["yellow/0"]
                     if blue_t["t"] == yellow_t["t"]:  # the same field tick: a loaded machine delivers them apart
-                        closest.append(yellow_t["pose"][0] - blue_t["pose"][0])
+                        # Centre to centre (a push can slide blue off the line: the x gap alone then shrinks
+                        # below two radii while the bodies still only touch), and on which side blue is.
+                        closest.append((math.dist(yellow_t["pose"][:2], blue_t["pose"][:2]),
+                                        yellow_t["pose"][0] - blue_t["pose"][0]))
                     watch.wait(lambda n=len(watch.state_log): len(watch.state_log) > n, what="a new state")
                 assert closest, "no field tick seen with both robots' truth"
                 blue.halt()
-            assert min(closest) > 2 * R_BODY - 0.01  # never through it
+            gap, ahead = min(closest)
+            assert gap > 2 * R_BODY - 0.01, closest  # never into it
+            assert min(dx for _, dx in closest) > 0, closest  # nor past it
         finally:
             watch.close()
     finally:

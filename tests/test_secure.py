@@ -130,9 +130,6 @@ def test_blue_commands_its_robot_and_yellows_commands_halts_and_config_writes_to
 
 def test_yellow_cannot_push_blue_with_torques_or_forge_its_events_and_liveliness(secured, viewer):
     start = _still(viewer)
-    seen_alive: list[str] = []
-    token_sub = viewer.session.liveliness().declare_subscriber(
-        "racbot/robot/blue/9/alive", lambda s: seen_alive.append(str(s.key_expr)))
     yellow = _session(secured, "yellow")
     try:
         t0 = time.monotonic()
@@ -144,17 +141,19 @@ def test_yellow_cannot_push_blue_with_torques_or_forge_its_events_and_liveliness
         while time.monotonic() < end:  # full torque on both wheels for a second, at 100 Hz
             yellow.put("racbot/sim/blue/0/torque", torque)
             time.sleep(0.01)
-        # A put yellow may make reaches the viewer: the denied ones were not lost on the way.
-        got_state = []
-        probe = viewer.session.declare_subscriber("racbot/team/yellow/cmd/halt", lambda s: got_state.append(1))
+        # What yellow may do still works, and its answer comes after everything above: yellow halts its
+        # own team and yellow/0 answers, on its event key the viewer has watched from the start.
+        before = len(viewer.events)
         yellow.put("racbot/team/yellow/cmd/halt", wire.encode_halt(77))
-        viewer.wait(lambda: bool(got_state), what="yellow's own team halt seen by the viewer")
-        probe.undeclare()
+        viewer.wait(lambda: any(r == "yellow/0" and e.get("seq") == 77 for r, e in viewer.events[before:]),
+                    what="yellow/0's answer to its own team's halt")
+        # Who is alive, asked now: a token yellow declared for blue/9 would be among the answers.
+        alive = [str(reply.ok.key_expr) for reply in viewer.session.liveliness().get("racbot/robot/**", timeout=10.0)
+                 if reply.ok is not None]
         token.undeclare()
     finally:
         yellow.close()
-        token_sub.undeclare()
+    assert "racbot/robot/blue/0/alive" in alive and "racbot/robot/blue/9/alive" not in alive, alive
     assert _moved_since(viewer, "blue/0", t0) < 0.005
     assert math.dist(start, viewer.truth["blue/0"]["pose"][:2]) < 0.005
     assert not [e for r, e in viewer.events if r == "blue/0" and e.get("seq") == 4242]
-    assert not seen_alive
