@@ -163,37 +163,24 @@ def press(page, button: str) -> str:
 
 # --- without a browser: the pieces the page is drawn from ---------------------------------
 
-def test_a_page_gets_updates_while_every_render_takes_longer_than_its_period():
-    # A loaded machine: each render (here 80 ms of work holding the GIL) outlasts its 50 ms period.
-    # viser sends nothing while a render's atomic block is open; with the renders back to back the
-    # page got its first window and nothing after it, connected and without an error, for as long as
-    # the load lasted (the viewer tests beside a running demo: the page froze mid-module for good).
+def _updates_reaching_a_raw_page(server, wanted: int, deadline_s: float, after_first=None) -> int:
+    """How many updates (up to ``wanted``, within ``deadline_s``) a raw websocket page gets after its initial state.
+
+    ``after_first``: an async callable run once the initial state has arrived (to set up what is tested).
+    """
     import asyncio
-    import threading
 
     import viser
     import websockets
-    from racbot.client.viewer.app import render_loop
 
-    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    label = server.gui.add_markdown("render 0")
-    renders = [0]
-
-    def slow_scene(now: float) -> None:
-        renders[0] += 1
-        label.content = f"render {renders[0]}"
-        t = time.perf_counter()
-        while time.perf_counter() - t < 0.08:
-            pass
-
-    stop = threading.Event()
-    thread = threading.Thread(target=render_loop, args=(server, 0.05, stop, slow_scene, lambda now: None))
-
-    async def windows_after_the_first(wanted: int, deadline_s: float) -> int:
+    async def count() -> int:
         url = f"ws://127.0.0.1:{server.get_port()}"
         async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
             await asyncio.wait_for(ws.recv(), deadline_s)  # the page's initial state
-            got, end = 0, time.monotonic() + deadline_s
+            end = time.monotonic() + deadline_s
+            if after_first is not None:
+                await after_first(end)
+            got = 0
             while got < wanted and time.monotonic() < end:
                 try:
                     await asyncio.wait_for(ws.recv(), max(0.01, end - time.monotonic()))
@@ -202,9 +189,45 @@ def test_a_page_gets_updates_while_every_render_takes_longer_than_its_period():
                     break
             return got
 
+    return asyncio.run(count())
+
+
+def _counting_renders(server):
+    """A render-loop scene that writes its count into a markdown label (each render sends the page an update)."""
+    label = server.gui.add_markdown("render 0")
+    renders = [0]
+
+    def scene(now: float) -> None:
+        renders[0] += 1
+        label.content = f"render {renders[0]}"
+
+    return scene, renders
+
+
+def test_a_page_gets_updates_while_every_render_takes_longer_than_its_period():
+    # A loaded machine: each render (here 80 ms of work holding the GIL) outlasts its 50 ms period.
+    # viser sends nothing while a render's atomic block is open; with the renders back to back the
+    # page got its first window and nothing after it, connected and without an error, for as long as
+    # the load lasted (the viewer tests beside a running demo: the page froze mid-module for good).
+    import threading
+
+    import viser
+    from racbot.client.viewer.app import render_loop
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    count, renders = _counting_renders(server)
+
+    def slow_scene(now: float) -> None:
+        count(now)
+        t = time.perf_counter()
+        while time.perf_counter() - t < 0.08:
+            pass
+
+    stop = threading.Event()
+    thread = threading.Thread(target=render_loop, args=(server, 0.05, stop, slow_scene, lambda now: None))
     try:
         thread.start()
-        got = asyncio.run(windows_after_the_first(5, 60.0))
+        got = _updates_reaching_a_raw_page(server, 5, 60.0)
     finally:
         stop.set()
         thread.join(10)
@@ -223,42 +246,23 @@ def test_a_page_whose_sender_missed_its_wake_up_still_gets_the_next_renders():
     import threading
 
     import viser
-    import websockets
     from racbot.client.viewer.app import render_loop
 
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    label = server.gui.add_markdown("render 0")
-    renders = [0]
-
-    def scene(now: float) -> None:
-        renders[0] += 1
-        label.content = f"render {renders[0]}"
-
+    scene, renders = _counting_renders(server)
     stop = threading.Event()
     thread = threading.Thread(target=render_loop, args=(server, 0.05, stop, scene, lambda now: None))
     event = server._websock_server._broadcast_buffer.message_event
 
-    async def windows_after_a_lost_wake_up(wanted: int, deadline_s: float) -> int:
-        url = f"ws://127.0.0.1:{server.get_port()}"
-        async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
-            await asyncio.wait_for(ws.recv(), deadline_s)  # the page's initial state
-            end = time.monotonic() + deadline_s
-            while not (event._waiters and not event.is_set()):  # the sender parked, waiting for a message
-                assert time.monotonic() < end, "viser's sender never waited for a message"
-                await asyncio.sleep(0.01)
-            event._value = True  # what the racing set() leaves: set, and nobody woken
-            thread.start()
-            got = 0
-            while got < wanted and time.monotonic() < end:
-                try:
-                    await asyncio.wait_for(ws.recv(), max(0.01, end - time.monotonic()))
-                    got += 1
-                except asyncio.TimeoutError:
-                    break
-            return got
+    async def lose_a_wake_up(end: float) -> None:
+        while not (event._waiters and not event.is_set()):  # the sender parked, waiting for a message
+            assert time.monotonic() < end, "viser's sender never waited for a message"
+            await asyncio.sleep(0.01)
+        event._value = True  # what the racing set() leaves: set, and nobody woken
+        thread.start()
 
     try:
-        got = asyncio.run(windows_after_a_lost_wake_up(5, 60.0))
+        got = _updates_reaching_a_raw_page(server, 5, 60.0, after_first=lose_a_wake_up)
     finally:
         stop.set()
         if thread.is_alive():
