@@ -127,6 +127,7 @@ def init(directory: str | Path, robots: Iterable[tuple[str, int]], prefix: str =
 
     def write(path: Path, text: str) -> None:
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        os.fchmod(fd, 0o600)  # the mode above applies to a new file only, not one --force rewrites
         with os.fdopen(fd, "w") as fh:
             fh.write(text)
 
