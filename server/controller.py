@@ -162,6 +162,10 @@ _HALTED_REASON = "robot stopped and holds its pose"
 _GAME_HALT_REASON = "the referee called HALT: braked to a stop; holds its pose until a new command after the HALT"
 _GAME_HALT_REFUSAL = "the referee's HALT is in force: no motion until the game goes on"
 _GAME_CAPS = {"stop": "the referee's STOP", "silent": "the referee fell silent (obeyed as STOP)"}
+# Under a cap the robot plans and limits its speed this far below it: a robot catching up on its
+# path, or wheels driven late by a loaded machine, go faster than commanded (1.554 m/s measured
+# in ground truth, planned at 1.5, beside a 3 v 3 demo).
+STOP_MARGIN_MPS = 0.1
 
 
 @dataclass(frozen=True, slots=True)
@@ -262,6 +266,7 @@ class Controller:
         self.game = "none"                    # the referee's rule obeyed (wire.commands.GAME_RULES)
         self._game_next: str | None = None    # a new rule, taken at the next tick
         self._game_cap: float | None = None   # the speed cap of the rule (STOP), if any
+        self._game_drive: float | None = None  # ... and the speed driven under it (STOP_MARGIN_MPS below)
         self._halt_reason = _HALTED_REASON    # what the next ``halted`` event says
         self._anchor_pending = False          # a brake waits for a fresh wheel-speed measurement
         self._anchor_after_s = -math.inf      # ... from encoder samples taken after this time
@@ -342,7 +347,7 @@ class Controller:
     def _speed_limit(self) -> float:
         """The active speed limit: v_max, a running setPosition's own v_max, the referee's STOP cap."""
         limit = self.config.limits.v_max_mps
-        for cap in (self._cmd_v_max, self._game_cap):
+        for cap in (self._cmd_v_max, self._game_drive):
             if cap is not None and cap < limit:
                 limit = cap
         return limit
@@ -371,6 +376,7 @@ class Controller:
             return
         self.game = rule
         cap = self._game_cap = STOP_SPEED_MPS if rule in _GAME_CAPS else None
+        drive = self._game_drive = None if cap is None else cap - STOP_MARGIN_MPS
         self.limiter.v_limit = self._speed_limit()
         mode = self.mode
         if rule == "halt":
@@ -383,12 +389,12 @@ class Controller:
         elif cap is not None and self.estimator.initialized:
             if mode is _POSITION and self._target is not None:
                 target = self._target
-                v_max = cap if self._cmd_v_max is None or self._cmd_v_max > cap else self._cmd_v_max
+                v_max = drive if self._cmd_v_max is None or self._cmd_v_max > drive else self._cmd_v_max
                 self.planner.set_position(now_s, pose, target.x, target.y,
                                           target.h if self._heading_given else None, v_max)
                 self._path_end_s = None
-            elif mode is _VELOCITY and abs(self._velocity_cmd[0]) > cap:
-                self.planner.set_velocity(now_s, pose, math.copysign(cap, self._velocity_cmd[0]),
+            elif mode is _VELOCITY and abs(self._velocity_cmd[0]) > drive:
+                self.planner.set_velocity(now_s, pose, math.copysign(drive, self._velocity_cmd[0]),
                                           self._velocity_cmd[1])
 
     def fault(self, now_s: float, reason: str) -> ControllerEvent | None:
@@ -501,16 +507,16 @@ class Controller:
                 self.mode = TRANSITIONS[(self._mode_for_commands(), name)]
             self._active_seq, self._active_name = command.seq, name
             self._fault_reason = None  # fault only takes halt, which leaves it
-            cap = self._game_cap
+            cap, drive = self._game_cap, self._game_drive
             if isinstance(command, SetPosition):
                 text = f"setPosition to ({command.x:.3f}, {command.y:.3f})"
-                if cap is not None and (command.v_max_mps is None or command.v_max_mps > cap):
-                    text += f" at most {cap:.2f} m/s: {_GAME_CAPS[self.game]}"
+                if cap is not None and (command.v_max_mps is None or command.v_max_mps > drive):
+                    text += f" at most {cap:.2f} m/s (driven at {drive:.2f}): {_GAME_CAPS[self.game]}"
             elif isinstance(command, SetVelocity):
                 self._timed_out = False
                 text = f"setVelocity {command.v:.3f} m/s at {command.angle:.3f} rad"
-                if cap is not None and abs(command.v) > cap:
-                    text += f", capped at {cap:.2f} m/s: {_GAME_CAPS[self.game]}"
+                if cap is not None and abs(command.v) > drive:
+                    text += f", capped at {cap:.2f} m/s (driven at {drive:.2f}): {_GAME_CAPS[self.game]}"
             else:
                 self._timed_out = False
                 text = "halt"
@@ -524,7 +530,7 @@ class Controller:
 
     def _start(self, now_s: float, command: Command, pose: Pose, v: float, w: float, was_braking: bool) -> None:
         """Plan the accepted ``command`` (from ``pose``, the robot moving at ``(v, w)``)."""
-        cap = self._game_cap
+        cap = self._game_drive
         if isinstance(command, SetPosition):
             v_max = command.v_max_mps
             if cap is not None and (v_max is None or v_max > cap):

@@ -68,7 +68,7 @@ def test_robots_obey_the_referees_halt_and_stop_and_treat_a_silent_referee_as_st
     since = time.monotonic()
     watch.put("racbot/robot/blue/0/cmd/setPosition", msgpack.packb({"x": target, "y": y0, "seq": 12}))
     accepted = watch.event("blue/0", "accepted", seq=12)
-    assert "at most 1.50 m/s: the referee's STOP" in accepted["reason"]
+    assert "at most 1.50 m/s (driven at 1.40): the referee's STOP" in accepted["reason"]
     watch.event("blue/0", "arrived", seq=12, timeout=2 * TIMEOUT_S)
     fastest = max(abs(m["vel"][0]) for m in watch.truth_since("blue/0", since))
     assert 1.0 < fastest <= STOP_SPEED * 1.03, fastest
