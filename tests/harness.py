@@ -24,13 +24,17 @@ TIMEOUT_S = 30.0  # generous: the suite must pass on a loaded 2-core machine
 
 
 class Process:
-    """A ``racbot`` subcommand whose stderr is read on a thread, line by line."""
+    """A ``racbot`` subcommand whose stderr is read on a thread, line by line.
 
-    def __init__(self, args: Sequence[str], ready: str | None = None) -> None:
+    ``prefix``: an argv the command runs under, which must exec it in place (``ip netns exec NS``).
+    """
+
+    def __init__(self, args: Sequence[str], ready: str | None = None, prefix: Sequence[str] = ()) -> None:
         self.args = list(args)
-        self.proc = subprocess.Popen([sys.executable, "-m", "racbot.client.cli", *args],
+        self.proc = subprocess.Popen([*prefix, sys.executable, "-m", "racbot.client.cli", *args],
                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         self.lines: list[str] = []
+        self._said = threading.Condition()
         self._ready_text = ready
         self.ready = threading.Event()
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -39,9 +43,20 @@ class Process:
     def _read(self) -> None:
         assert self.proc.stderr is not None
         for line in self.proc.stderr:
-            self.lines.append(line.rstrip())
+            with self._said:
+                self.lines.append(line.rstrip())
+                self._said.notify_all()
             if self._ready_text is not None and self._ready_text in line:
                 self.ready.set()
+
+    def wait_line(self, text: str, since: int = 0, timeout: float = TIMEOUT_S) -> str:
+        """The first line from index ``since`` on that contains ``text``; TimeoutError naming it."""
+        found: list[str] = []
+        with self._said:
+            if not self._said.wait_for(lambda: found.extend(l for l in self.lines[since:] if text in l) or found,
+                                       timeout):
+                raise TimeoutError(f"{self.args[0]} never said {text!r} in {timeout} s: {self.lines[-5:]}")
+        return found[0]
 
     def wait_ready(self, timeout: float = 2 * TIMEOUT_S) -> None:  # a process start on a loaded machine
         if not self.ready.wait(timeout):
@@ -64,13 +79,14 @@ class Network:
 
     ``per_team``: one ``racbot robot --team T --id 0,1,...`` process a team instead (``robots`` then maps
     each robot to its team's process).  ``extra_robot_args``: more arguments for one robot's process
-    (e.g. its credentials' ``--zenoh-config``).
+    (e.g. its credentials' ``--zenoh-config``).  ``scheme``: ``tls`` for a secured field.
     """
 
     def __init__(self, robots: Sequence[tuple[str, int]], extra_field_args: Sequence[str] = (),
-                 per_team: bool = False, extra_robot_args: Mapping[tuple[str, int], Sequence[str]] = {}) -> None:
+                 per_team: bool = False, extra_robot_args: Mapping[tuple[str, int], Sequence[str]] = {},
+                 scheme: str = "tcp") -> None:
         self.port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.endpoint = f"{scheme}/127.0.0.1:{self.port}"
         spec = ",".join(f"{team}:{rid}" for team, rid in robots)
         self.processes: list[Process] = []
         try:

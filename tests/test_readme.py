@@ -55,13 +55,21 @@ def test_the_readme_network_block_works_pasted_at_once():
 
 
 def test_the_readme_secure_block_lets_blue_command_its_robot_and_drops_yellows_commands(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    script = _on_port(_block("### A secured field"), endpoint)
-    assert script.count(endpoint) >= 8
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    racbot = str(Path(sys.executable).with_name("racbot"))
+    # The credentials name the field's endpoint; every role's file then carries it, so only init changes.
+    script = _block("### A secured field").replace(".venv/bin/racbot", racbot)
+    script = script.replace(f"{racbot} secure init secrets ", f"{racbot} secure init secrets --router {endpoint} ")
+    assert script.count(endpoint) == 1
     rc, out = _paste(script, cwd=str(tmp_path))
     said = "\n".join(line for line in out.splitlines() if "torque" not in line)  # not the field's watchdog lines
     assert rc == 0, said[-3000:]
+    assert f"listening on {endpoint}" in out, said[-3000:]
     assert "blue/0: ready" in out and "yellow/0: ready" in out, said[-3000:]
     assert "accepted" in out and "arrived" in out, said[-3000:]  # blue's
     assert out.count("no answer from blue/0") == 2, said[-3000:]  # yellow's setPosition and config write
+    # ... and the field said so, as the README shows:
+    for line in ("router: denied yellow put on racbot/robot/blue/0/cmd/setPosition (ingress)",
+                 "router: denied yellow query on racbot/robot/blue/0/config (ingress)"):
+        assert line in out, said[-3000:]
     assert "Traceback" not in out, said[-3000:]
