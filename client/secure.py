@@ -23,14 +23,20 @@ unauthenticated connects.  What each role may publish:
   it joins a separate router; the field acting as the router publishes as
   itself).
 - ``viewer``: nothing; it watches.
-- ``router``: a router of the same mesh (``racbot router``); routers trust
-  each other, each having checked its own sessions.
+- ``router``: the field's routers (the field, and ``racbot router``s of the
+  field's); they trust each other, each having checked its own sessions.
+- ``router-<team>`` (``--team-router``): a router the team runs on its own
+  machine, which the team's processes connect to.  The field's router lets
+  it pass on only what the team's roles may: a team that switches its
+  router's rules off still cannot touch the other team's robots.
 
 Every authenticated session may subscribe to everything and ask who is
 alive.  Files: ``passwords.txt`` (the router's dictionary), ``ca.pem`` (the
 authority's certificate; its key is never written, so nobody can make
 another certificate for this field: ``--force`` makes a new field's worth),
-``router.json5`` (for ``racbot field`` or ``racbot router``), and one
+``router.json5`` (for ``racbot field`` or ``racbot router``), ``router-<team>.json5``
+and ``passwords-<team>.txt`` (a team's router and its dictionary: that team's
+passwords only), and one
 ``<role>.json5`` a role, each used with ``--zenoh-config``.  Each role's
 file is whole: its password, certificate, key, the authority and the
 router endpoints to connect to, so a team is handed one file.  All are
@@ -302,9 +308,13 @@ def add_secure_args(sub) -> None:
     sc = sub.add_parser("secure", help="credentials and access rules for a field teams share (Zenoh auth + ACL)",
                         formatter_class=argparse.RawDescriptionHelpFormatter, epilog="""examples:
   racbot secure init field-secrets --robots blue:0-2,yellow:0-2
-  racbot field --robots blue:0-2,yellow:0-2 --zenoh-config field-secrets/router.json5
+  racbot field --robots blue:0-2,yellow:0-2 --zenoh-config field-secrets/router.json5 --log-denials
   racbot robot --team blue --id 0,1,2 --zenoh-config field-secrets/robots-blue.json5
-  racbot send blue/0 set-position 1 0 0 --zenoh-config field-secrets/blue.json5""")
+  racbot send blue/0 set-position 1 0 0 --zenoh-config field-secrets/blue.json5
+
+across machines (SECURITY.md): every address a router listens on, a router a team
+  racbot secure init /srv/racbot-secrets --router tls/192.168.1.10:7447 \\
+      --team-router blue=tls/192.168.1.20:7447 --team-router yellow=tls/192.168.1.30:7447""")
     actions = sc.add_subparsers(dest="action", required=True)
     it = actions.add_parser("init", help="write credentials and one Zenoh config a role into DIR")
     it.add_argument("directory", metavar="DIR")

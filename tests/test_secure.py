@@ -163,6 +163,8 @@ def test_blue_commands_its_robot_and_yellows_commands_halts_and_config_writes_to
         yellow.robot("blue", 0).halt()
         yellow.team("blue").halt()
         t1 = time.monotonic()
+        field.wait_line("denied yellow put on racbot/robot/blue/0/cmd/halt (ingress)")
+        field.wait_line("denied yellow put on racbot/team/blue/cmd/halt (ingress)")
         viewer.wait(lambda: len(viewer.truth_since("blue/0", t1)) >= 25, what="half a second of blue/0's truth")
         assert min(s["vel"][0] for s in viewer.truth_since("blue/0", t1)) > 0.2  # still driving: no halt came
         assert viewer.states["blue/0"]["mode"] == "velocity"
@@ -197,6 +199,10 @@ def test_yellow_cannot_push_blue_with_torques_or_forge_its_events_and_liveliness
     finally:
         yellow.close()
     assert "racbot/robot/blue/0/alive" in alive and "racbot/robot/blue/9/alive" not in alive, alive
+    field = secured[0].field  # the router refused each, and said so
+    for refused in ("put on racbot/robot/blue/0/event", "liveliness token on racbot/robot/blue/9/alive",
+                    "put on racbot/sim/blue/0/torque"):
+        field.wait_line(f"router: denied yellow {refused} (ingress)")
     assert _moved_since(viewer, "blue/0", t0) < 0.005
     assert math.dist(start, viewer.truth["blue/0"]["pose"][:2]) < 0.005
     assert not [e for r, e in viewer.events if r == "blue/0" and e.get("seq") == 4242]
