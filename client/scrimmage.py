@@ -7,7 +7,10 @@ team each, ``racbot referee`` and one ``racbot strategy`` a team (and
 referee's state, the field's ground truth, the robots' states and events)
 and ends every process when the referee ends the game, at ``--duration``
 plus its pauses, or on Ctrl-C; then it prints the summary (``--json``: one
-JSON object).
+JSON object).  ``--secure DIR``: every process joins a secured field with its
+role's credentials from DIR (``racbot secure init``, run here when DIR has
+none): the field as the router, each team's robots and strategy as that team,
+the referee, and the viewer as the referee (its page steers the game).
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from racbot.client.api import Field, RobotRef
 from racbot.client.demo import _ROBOTS_PER_PROCESS
 from racbot.client.values import leave
 from racbot.wire import codec as wire
-from racbot.wire.net import free_port
+from racbot.wire.net import NetConfig, free_port
 
 _READY_TIMEOUT_S = 60.0
 _EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -215,6 +218,31 @@ def add_scrimmage_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--endpoint", default=None, metavar="ENDPOINT",
                    help="the field's Zenoh endpoint, for your own tools to join (default tcp/127.0.0.1:<a free port>)")
+    p.add_argument("--secure", default=None, metavar="DIR",
+                   help="a secured field (SECURITY.md): every process with its role's credentials from DIR, "
+                        "made there (racbot secure init, on tls/127.0.0.1:<a free port>) when DIR has none")
+
+
+def _credentials(directory: str, robots: list[RobotRef], endpoint: str | None) -> tuple[dict[str, Path], str]:
+    """The role files in ``directory`` ({role: file}, made there if it has none) and the field's endpoint."""
+    from racbot.client.secure import init
+
+    out = Path(directory)
+    if not (out / "passwords.txt").exists():
+        endpoint = endpoint or f"tls/127.0.0.1:{free_port()}"
+        files = init(out, [(r.team, r.id) for r in robots], routers=[endpoint])
+        print(f"racbot scrimmage: credentials for every role written to {out} (racbot secure init)",
+              file=sys.stderr, flush=True)
+        return files, endpoint
+    needed = ["router", "referee", "viewer", *wire.TEAMS,
+              *(f"robots-{team}" for team in wire.TEAMS)]
+    files = {role: out / f"{role}.json5" for role in needed}
+    if missing := [str(f) for f in files.values() if not f.exists()]:
+        raise ValueError(f"{out} holds credentials without {', '.join(missing)}: make them again with "
+                         f"racbot secure init {out} --robots blue:0-5,yellow:0-5 --force")
+    if endpoint is None:
+        endpoint = json.loads(files["router"].read_text())["listen"]["endpoints"][0]
+    return files, endpoint
 
 
 def _robot_processes(team: str, count: int, endpoint: str, extra: list[str]) -> list[_Child]:
@@ -249,12 +277,23 @@ def main(args: argparse.Namespace) -> int:
     if not args.duration > 0:
         print(f"racbot scrimmage: --duration must be > 0 s, got {args.duration}", file=sys.stderr)
         return 2
-    endpoint = args.endpoint or f"tcp/127.0.0.1:{free_port()}"
+    robots = [RobotRef("blue", i) for i in range(args.blue)] + [RobotRef("yellow", i) for i in range(args.yellow)]
+    files: dict[str, Path] = {}
+    if args.secure is not None:
+        try:
+            files, endpoint = _credentials(args.secure, robots, args.endpoint)
+        except (ValueError, OSError, KeyError, IndexError) as exc:
+            print(f"racbot scrimmage: --secure {args.secure}: {exc}", file=sys.stderr)
+            return 2
+    else:
+        endpoint = args.endpoint or f"tcp/127.0.0.1:{free_port()}"
+
+    def role(name: str) -> list[str]:
+        return ["--zenoh-config", str(files[name])] if files else []
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     spec = f"blue:0-{args.blue - 1},yellow:0-{args.yellow - 1}"
-    robots = [RobotRef("blue", i) for i in range(args.blue)] + [RobotRef("yellow", i) for i in range(args.yellow)]
     children: list[_Child] = []
     monitor: Monitor | None = None
     field: Field | None = None
@@ -263,27 +302,29 @@ def main(args: argparse.Namespace) -> int:
     try:
         children.append(_Child("field", ["field", "--robots", spec, "--listen", endpoint, "--physics", "mujoco",
                                          "--ball", "--cameras", "4", "--division", args.division,
-                                         "--seed", str(args.seed)], "field: "))
+                                         "--seed", str(args.seed), *role("router")], "field: "))
         if (failed := _wait_ready(children, stop)) is not None:
             return _failed(failed, stop)
         rate = ["--division", args.division] + ([] if args.rate is None else ["--rate", str(args.rate)])
-        children += (_robot_processes("blue", args.blue, endpoint, rate)
-                     + _robot_processes("yellow", args.yellow, endpoint, rate))
+        children += (_robot_processes("blue", args.blue, endpoint, rate + role("robots-blue"))
+                     + _robot_processes("yellow", args.yellow, endpoint, rate + role("robots-yellow")))
         if (failed := _wait_ready(children, stop)) is not None:
             return _failed(failed, stop)
-        field = Field(connect=endpoint)
+        field = Field(NetConfig(connect=(endpoint,), zenoh_config=str(files["viewer"]) if files else None))
         monitor = Monitor(field, robots)
         if args.view:
             port = [] if args.port is None else ["--port", str(args.port)]
-            children.append(_Child("viewer", ["view", "--connect", endpoint, "--division", args.division, *port],
+            children.append(_Child("viewer", ["view", "--connect", endpoint, "--division", args.division, *port,
+                                              *role("referee")],
                                    "viewer: "))
         referee = _Child("referee", ["referee", "--connect", endpoint, "--duration", str(args.duration),
                                      "--kickoff-wait", str(args.kickoff_wait), "--division", args.division,
-                                     "--json"], "referee: ")
+                                     "--json", *role("referee")], "referee: ")
         referee.may_end = True
         children.append(referee)
         for team, module in (("blue", args.strategy_blue), ("yellow", args.strategy_yellow)):
-            children.append(_Child(f"strategy {team}", ["strategy", module, "--team", team, "--connect", endpoint],
+            children.append(_Child(f"strategy {team}", ["strategy", module, "--team", team, "--connect", endpoint,
+                                                        *role(team)],
                                    "strategy: "))
         if (failed := _wait_ready(children, stop)) is not None:
             return _failed(failed, stop)

@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from harness import TIMEOUT_S
 
 DURATION_S = 30.0
@@ -16,13 +18,18 @@ def _racbot_processes() -> set[int]:
     return {int(pid) for pid in out.stdout.split()}
 
 
-def test_a_short_scrimmage_plays_a_kickoff_ends_in_a_halt_and_leaves_no_process_behind():
+@pytest.mark.parametrize("secure", [False, True], ids=["open", "secured"])
+def test_a_short_scrimmage_plays_a_kickoff_ends_in_a_halt_and_leaves_no_process_behind(secure, tmp_path):
     before = _racbot_processes()
+    # Secured: every process with its role's credentials (TLS, passwords, the access rules), made by the run.
+    secured = ["--secure", str(tmp_path / "secrets")] if secure else []
     # One a side (the lightest game), and a referee patient with robots slowed by a loaded machine.
     proc = subprocess.run([sys.executable, "-m", "racbot.client.cli", "scrimmage", "--blue", "1", "--yellow", "1",
-                           "--duration", str(DURATION_S), "--kickoff-wait", str(DURATION_S - 5), "--json"],
+                           "--duration", str(DURATION_S), "--kickoff-wait", str(DURATION_S - 5), "--json", *secured],
                           capture_output=True, text=True, timeout=DURATION_S + 10 * TIMEOUT_S)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    if secure:
+        assert (tmp_path / "secrets" / "router.json5").exists() and "credentials for every role" in proc.stderr
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     assert summary["processes_died"] == 0, summary["died"]
     assert set(summary["score"]) == {"blue", "yellow"}
