@@ -114,7 +114,8 @@ def access_control(keys: Keys, robots: Iterable[tuple[str, int]], team_routers: 
         _rule("referee", ("put",), [f"{p}/cmd/**", f"{p}/team/*/cmd/**", f"{p}/robot/*/*/cmd/**", f"{p}/referee",
                                     f"{p}/sim/ball/place", f"{p}/sim/disturb"]),
         _rule("referee-serve", ("declare_queryable", "reply"), [f"{p}/referee/cmd"]),
-        _rule("referee-ask", ("query",), [f"{p}/referee/cmd", f"{p}/robot/*/*/config"]),
+        # Not the robots' config: only a robot's own team may ask (a config query can carry changes).
+        _rule("referee-ask", ("query",), [f"{p}/referee/cmd"]),
     ]
     for team in TEAMS:
         rules.append(_rule(f"team-{team}", ("put",), [f"{p}/robot/{team}/*/cmd/**", f"{p}/team/{team}/cmd/**"]))

@@ -155,6 +155,11 @@ def test_blue_commands_its_robot_and_yellows_commands_halts_and_config_writes_to
         assert not [line for line in field.lines if "denied blue " in line], field.lines
         assert _moved_since(viewer, "blue/0", t0) < 0.005
         assert math.dist(start, viewer.truth["blue/0"]["pose"][:2]) < 0.005
+        # Only blue may ask blue/0's config: not even the referee may write it.
+        with _field(secured, "referee") as referee:
+            refused = referee.robot("blue", 0).set_config({"limits.v_max_mps": 0.1})
+        assert not refused.accepted and "no answer" in refused.reason, refused
+        field.wait_line("denied referee query on racbot/robot/blue/0/config (ingress)")
         # Blue's own config is unchanged, and yellow's halts do not stop a blue robot that drives.
         assert blue.robot("blue", 0).get_config()["limits.v_max_mps"] == 2.0
         driving = blue.robot("blue", 0).set_velocity(0.3, 0.0, ttl=3.0)
