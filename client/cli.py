@@ -33,8 +33,10 @@ def _scenario(args: argparse.Namespace) -> int:
         print(f"[{args.name}] {message}", file=sys.stderr, flush=True)
 
     started = time.perf_counter()
-    progress(f"running (seed {args.seed}) ...")
-    result = SCENARIOS[args.name](seed=args.seed, progress=progress)
+    progress(f"running (seed {args.seed}, plant {args.plant}) ...")
+    from racbot.sim.plant import PLANTS
+
+    result = SCENARIOS[args.name](seed=args.seed, progress=progress, plant=PLANTS[args.plant])
     progress(f"done in {time.perf_counter() - started:.1f} s wall")
     for description, ok in result.checks:
         progress(f"{'PASS' if ok else 'FAIL'}  {description}")
@@ -45,7 +47,7 @@ def _scenario(args: argparse.Namespace) -> int:
         progress(f"figure written to {path}")
     metrics = {k: jsonable(v) for k, v in result.metrics.items()}
     if args.json:
-        print(json.dumps({"scenario": result.name, "seed": args.seed, **metrics,
+        print(json.dumps({"scenario": result.name, "seed": args.seed, "plant": args.plant, **metrics,
                           "checks_passed": result.passed}))
     else:
         for key, value in metrics.items():
@@ -206,6 +208,9 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("name", nargs="?", help="scenario name (see --list)")
     sc.add_argument("--list", action="store_true", help="list the scenarios")
     sc.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    sc.add_argument("--plant", choices=("ideal", "realistic"), default="ideal",
+                    help="the simulated robot and camera: the controller's own model (ideal, the default), or "
+                         "one with a real robot's errors, slip, delays and vision faults (realistic; sim/plant.py)")
     sc.add_argument("--plot", metavar="FILE.png", help="write a figure like the paper's")
     sc.add_argument("--json", action="store_true", help="print one JSON object of metrics on stdout")
     sc.set_defaults(func=_scenario)

@@ -69,6 +69,13 @@ class CameraParams:
     # lines into its neighbours' quadrants (robots there appear in two or four frames).
     cameras: int = 1
     overlap_m: float = 0.3
+    # What a real vision system adds (sim.plant; all off here, the filter's own model):
+    bias_m: float = 0.0             # std of each camera's position bias per axis, varying slowly ...
+    bias_time_s: float = 20.0       # ... with this correlation time (Ornstein-Uhlenbeck)
+    stamp_jitter_s: float = 0.0     # std of the error in a frame's capture timestamp
+    misid_probability: float = 0.0  # per robot and frame: another robot's pattern read as this one ...
+    misid_distance_m: float = 0.3   # ... this far away (the pose reported is that one's) ...
+    misid_duration_s: float = 0.5   # ... for this long
 
     def __post_init__(self) -> None:
         name = type(self).__name__
@@ -81,7 +88,12 @@ class CameraParams:
         for field in ("sigma_m", "sigma_rad", "latency_s", "jitter_s", "outlier_min_m"):
             if getattr(self, field) < 0:
                 raise ConfigError(f"{name}.{field} must be >= 0, got {getattr(self, field)!r}")
-        for field in ("drop_probability", "outlier_probability"):
+        for field in ("bias_m", "stamp_jitter_s", "misid_distance_m", "misid_duration_s"):
+            if getattr(self, field) < 0:
+                raise ConfigError(f"{name}.{field} must be >= 0, got {getattr(self, field)!r}")
+        if not self.bias_time_s > 0:
+            raise ConfigError(f"{name}.bias_time_s must be > 0, got {self.bias_time_s!r}")
+        for field in ("drop_probability", "outlier_probability", "misid_probability"):
             if not 0.0 <= getattr(self, field) <= 1.0:
                 raise ConfigError(f"{name}.{field} must be in [0, 1], got {getattr(self, field)!r}")
         if self.outlier_min_m > self.outlier_max_m:
@@ -153,6 +165,13 @@ class Camera:
         self._in_flight: list[tuple[float, int, int, CameraFrame]] = []  # (arrival, k, camera, frame)
         self._occlusions: dict[Hashable, list[tuple[float, float]]] = {}
         self._captured = self._dropped = self._detections = self._outliers = self._occluded = 0
+        # A real camera's errors draw from a generator of their own: with them off, every frame is
+        # what it always was for a seed.
+        p = params
+        self._real = p.bias_m > 0 or p.stamp_jitter_s > 0 or p.misid_probability > 0
+        self._real_rng = np.random.default_rng([seed, 12])
+        self._bias: dict[int, tuple[float, float, float]] = {}  # camera -> (bx, by, at time)
+        self._misid: dict[Hashable, tuple[float, float, float, float]] = {}  # key -> (until, dx, dy, dh)
 
     @property
     def stats(self) -> CameraStats:
@@ -238,6 +257,13 @@ class Camera:
             if not -math.pi < h <= math.pi:
                 h = wrap_angle(h)
             outlier = bool(uni[0] < p.outlier_probability)
+            if self._real and p.misid_probability > 0:
+                swap = self._misidentified(key, t_capture_s)
+                if swap is not None:
+                    x, y = pose.x + swap[0] + p.sigma_m * nrm[0], pose.y + swap[1] + p.sigma_m * nrm[1]
+                    detections.append(Sighting(key, x, y, wrap_angle(h + swap[2]), True))
+                    self._outliers += 1
+                    continue
             if outlier:
                 length = p.outlier_min_m + (p.outlier_max_m - p.outlier_min_m) * uni[1]
                 angle = 2.0 * math.pi * uni[2]
@@ -250,12 +276,47 @@ class Camera:
             detections.append(Sighting(key, x, y, h, outlier))
         self._detections += len(detections)
         delay_s = max(0.0, p.latency_s + p.jitter_s * jitter_n)
+        stamp_s = t_capture_s
+        if self._real:
+            detections, stamp_s = self._realize(camera_id, t_capture_s, detections)
         balls: tuple[tuple[float, float], ...] = ()
         if ball is not None:  # drawn after the robots': a field without a ball sees what it always did
             bx, by = self._rng.standard_normal(2).tolist()
             balls = ((ball[0] + p.sigma_m * bx, ball[1] + p.sigma_m * by),)
-        frame = CameraFrame(k, camera_id, t_capture_s, t_capture_s + delay_s, tuple(detections), balls)
+        frame = CameraFrame(k, camera_id, stamp_s, t_capture_s + delay_s, tuple(detections), balls)
         heapq.heappush(self._in_flight, (frame.t_arrival_s, k, camera_id, frame))
+
+    def _misidentified(self, key: Hashable, t_s: float) -> tuple[float, float, float] | None:
+        """The offset (dx, dy, dh) of the other robot reported as ``key`` at ``t_s``, if one is."""
+        p = self.params
+        until, dx, dy, dh = self._misid.get(key, (-math.inf, 0.0, 0.0, 0.0))
+        if t_s < until:
+            return dx, dy, dh
+        u, angle, turn = self._real_rng.random(3).tolist()
+        if u >= p.misid_probability:
+            return None
+        angle *= 2.0 * math.pi
+        swap = (p.misid_distance_m * math.cos(angle), p.misid_distance_m * math.sin(angle),
+                (2.0 * turn - 1.0) * math.pi)
+        self._misid[key] = (t_s + p.misid_duration_s, *swap)
+        return swap
+
+    def _realize(self, camera_id: int, t_s: float, detections: list[Sighting]) -> tuple[list[Sighting], float]:
+        """A real camera's frame: every detection moved by its slowly varying bias; the stamp, jittered."""
+        p, rng = self.params, self._real_rng
+        if p.bias_m > 0:
+            bx, by, at = self._bias.get(camera_id, (None, None, t_s))
+            if bx is None:  # the first frame: a bias drawn from its stationary spread
+                bx, by = (p.bias_m * rng.standard_normal(2)).tolist()
+            else:  # Ornstein-Uhlenbeck over the time since this camera's last frame
+                keep = math.exp(-(t_s - at) / p.bias_time_s)
+                spread = p.bias_m * math.sqrt(max(0.0, 1.0 - keep * keep))
+                nx, ny = rng.standard_normal(2).tolist()
+                bx, by = bx * keep + spread * nx, by * keep + spread * ny
+            self._bias[camera_id] = (bx, by, t_s)
+            detections = [Sighting(d.key, d.x + bx, d.y + by, d.h, d.outlier) for d in detections]
+        stamp_s = t_s + p.stamp_jitter_s * float(rng.standard_normal()) if p.stamp_jitter_s > 0 else t_s
+        return detections, stamp_s
 
     def arrived(self, now_s: float) -> list[CameraFrame]:
         """Pop every frame with ``t_arrival_s <= now_s``, earliest arrival first."""

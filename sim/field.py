@@ -34,6 +34,7 @@ from racbot.sim.body import NO_EFFECTS, RobotBody
 from racbot.sim.camera import Camera, CameraFrame, CameraParams
 from racbot.sim.contact import BallParams, ContactParams, ContactPhysics
 from racbot.sim.disturbances import BlockedWheel, CableDrag, Push, Script, WheelSlip
+from racbot.sim.plant import IDEAL, Plant
 from racbot.wire.keys import check_robot
 
 if TYPE_CHECKING:  # the simulator needs no codec: it reads a decoded Disturb's fields
@@ -78,7 +79,7 @@ class FieldSim:
                  physics_rate_hz: float = 1000.0, max_catch_up_s: float = 0.05,
                  odometry_noise_m2pm: float = 0.0, field: FieldParams | None = None,
                  physics: str = "ideal", contact: ContactParams | None = None, mjcf: str | None = None,
-                 ball: BallParams | None = None) -> None:
+                 ball: BallParams | None = None, plant: Plant = IDEAL) -> None:
         self.keys: tuple[RobotKey, ...] = tuple(robots)
         if not self.keys:
             raise ValueError("FieldSim: need at least one robot")
@@ -95,7 +96,13 @@ class FieldSim:
                 raise ValueError(f"FieldSim: no initial pose for {key}")
             if not field.contains(start[key].x, start[key].y):
                 raise ValueError(f"FieldSim: initial pose of {key} {start[key]} is off the field")
-        params = robot_params or default_config().robot
+        # The plant (sim.plant) turns the model robot and camera into the true ones; the ideal one
+        # changes nothing.  Its wheels act on the ideal physics' bodies (MuJoCo has contacts of its own).
+        self.plant = plant
+        params = plant.robot(robot_params or default_config().robot)
+        camera_params = plant.camera(camera_params or CameraParams())
+        odometry_noise_m2pm += plant.odometry_noise_m2pm  # independent random walks: variances add
+        wheels = None if plant.wheels.ideal else plant.wheels
         if physics not in PHYSICS:
             raise ValueError(f"FieldSim: physics must be one of {', '.join(PHYSICS)}, got {physics!r}")
         self.physics = physics
@@ -110,7 +117,7 @@ class FieldSim:
             raise ValueError("FieldSim: a MuJoCo model or a ball needs physics='mujoco'")
         else:
             self.bodies = {key: RobotBody.at(params, start[key], odometry_noise_m2pm=odometry_noise_m2pm,
-                                             seed=seed + 1 + i) for i, key in enumerate(self.keys)}
+                                             seed=seed + 1 + i, wheels=wheels) for i, key in enumerate(self.keys)}
         self.scripts = {key: Script((scripts or {}).get(key, Script()).items) for key in self.keys}
         self.camera = Camera(camera_params or CameraParams(), seed=seed)
         self.torques: dict[RobotKey, tuple[float, float]] = {key: (0.0, 0.0) for key in self.keys}

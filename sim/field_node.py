@@ -42,6 +42,7 @@ from racbot.server.loop import add_nice_arg, run_ahead
 from racbot.sim.camera import CameraParams
 from racbot.sim.contact import BallParams, field_mjcf
 from racbot.sim.field import PHYSICS, FieldSim, RobotKey
+from racbot.sim.plant import IDEAL, PLANTS, Plant
 from racbot.wire.keys import parse_robots
 
 # The motor drivers brake after this long without a torque: 125 ticks at 500 Hz.
@@ -74,7 +75,8 @@ class FieldNode:
                  poses: Mapping[RobotKey, Pose] | None = None, wake_period_s: float = 0.002,
                  truth_rate_hz: float = 50.0, disturb_queue: int = 64, torque_timeout_s: float = TORQUE_TIMEOUT_S,
                  physics: str = "ideal", mjcf: str | None = None, ball: bool = False, cameras: int | None = None,
-                 field: FieldParams | None = None, clock: Callable[[], float] = time.time) -> None:
+                 field: FieldParams | None = None, clock: Callable[[], float] = time.time,
+                 plant: Plant = IDEAL) -> None:
         camera = dataclasses.replace(camera_params or CameraParams(), rate_hz=vision_rate_hz)
         if cameras is not None:
             camera = dataclasses.replace(camera, cameras=cameras)
@@ -86,7 +88,8 @@ class FieldNode:
             raise ValueError("a field that only listens must be a Zenoh router or peer, not a client "
                              "(e.g. NetConfig(listen=..., connect=(), mode='router'))")
         self.sim = FieldSim(robots, poses=poses, robot_params=robot_params, camera_params=camera, seed=seed,
-                            physics=physics, mjcf=mjcf, ball=BallParams() if ball else None, field=field)
+                            physics=physics, mjcf=mjcf, ball=BallParams() if ball else None, field=field,
+                            plant=plant)
         self.has_ball = ball
         self.net, self.keys = net, wire.Keys(net.prefix)
         self.robots = self.sim.keys
@@ -318,6 +321,11 @@ def add_field_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--physics", choices=PHYSICS, default="ideal",
                    help="ideal: each robot alone on its ground, the controller's own equations; mujoco: one "
                         "MuJoCo world with friction-limited wheels, robot-robot and wall contact (default ideal)")
+    p.add_argument("--plant", choices=tuple(PLANTS), default="ideal",
+                   help="the robots' true body and the camera: the controller's own model (ideal), or a real "
+                        "robot's wheel and wheelbase errors, slip, finite grip, back-EMF, a slower motor, odometry "
+                        "noise, camera bias, stamp jitter and mis-identifications (realistic; sim/plant.py; the "
+                        "network adds the delays).  Default ideal")
     p.add_argument("--write-model", metavar="FILE.xml",
                    help="with --physics mujoco: write the MJCF model of this field to FILE.xml and exit")
     p.add_argument("--ball", action="store_true",
@@ -351,7 +359,8 @@ def main(args: argparse.Namespace) -> int:
         node = FieldNode(net, robots, seed=args.seed, vision_rate_hz=args.vision_rate,
                          vision_latency_s=args.vision_latency, vision_noise_m=args.vision_noise,
                          torque_timeout_s=args.torque_timeout, physics=args.physics, mjcf=mjcf,
-                         ball=args.ball, cameras=args.cameras, field=DIVISIONS[args.division])
+                         ball=args.ball, cameras=args.cameras, field=DIVISIONS[args.division],
+                         plant=PLANTS[args.plant])
     except ValueError as exc:  # includes ConfigError
         print(f"racbot field: {exc}", file=sys.stderr)
         return 2

@@ -32,6 +32,7 @@ from racbot.sim.camera import Camera, CameraParams
 from racbot.sim.contact import BallParams
 from racbot.sim.disturbances import Script
 from racbot.sim.field import FieldSim
+from racbot.sim.plant import IDEAL, Plant
 
 ROBOT_KEY = ("blue", 0)
 
@@ -86,6 +87,9 @@ class Lockstep:
     # The encoder counts the controller gets were sampled this long before its tick (stamped
     # with their sample time, as a networked drive's are).
     encoder_delay_s: float = 0.0
+    # How the true robot and camera differ from the controller's model (sim.plant); its
+    # delays add to the two above.
+    plant: Plant = IDEAL
 
     def __post_init__(self) -> None:
         ratio = self.physics_rate_hz / self.config.control_rate_hz
@@ -95,11 +99,13 @@ class Lockstep:
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)!r}")
         self._steps_per_tick = int(round(ratio))
+        self.torque_delay_s += self.plant.torque_delay_s
+        self.encoder_delay_s += self.plant.encoder_delay_s
         self.field = FieldSim([ROBOT_KEY], {ROBOT_KEY: self.initial_pose},
                               robot_params=self.true_robot or self.config.robot, camera_params=self.camera_params,
                               scripts={ROBOT_KEY: self.script}, seed=self.seed, physics_rate_hz=self.physics_rate_hz,
                               max_catch_up_s=1.0, odometry_noise_m2pm=self.odometry_noise_m2pm,
-                              field=self.config.field, physics=self.physics, ball=self.ball)
+                              field=self.config.field, physics=self.physics, ball=self.ball, plant=self.plant)
         self.controller = Controller(self.config, initial_pose=self.initial_pose if self.known_start else None)
         self._commands: list[tuple[float, Command]] = []
 

@@ -25,6 +25,7 @@ from racbot.sim.camera import CameraParams
 from racbot.sim.disturbances import BlockedWheel, CableDrag, Script
 from racbot.sim.field import FieldSim
 from racbot.sim.lockstep import ROBOT_KEY, Lockstep, Trace
+from racbot.sim.plant import IDEAL, Plant
 from racbot.wire.commands import Halt, SetPosition, SetVelocity
 
 Progress = Callable[[str], None]
@@ -88,7 +89,7 @@ FIG2_TORQUE_NM = 0.014               # ... at a torque that stops short of the o
 FIG2_DURATION_S = 10.0
 
 
-def fig2_filter(seed: int = 0, progress: Progress = _quiet) -> ScenarioResult:
+def fig2_filter(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL) -> ScenarioResult:
     """Open loop, straight along +x at constant torque; the EKF fuses noisy odometry and vision.
 
     Units of the paper's σ²_vis = σ²_odo = 1: σ²_vis = 1 cm² of vision
@@ -101,7 +102,7 @@ def fig2_filter(seed: int = 0, progress: Progress = _quiet) -> ScenarioResult:
     start = FIG2_START
     sim = FieldSim([ROBOT_KEY], {ROBOT_KEY: start}, robot_params=cfg.robot, seed=seed,
                    camera_params=CameraParams(sigma_m=FIG2_SIGMA_VIS_M, drop_probability=0.0, outlier_probability=0.0),
-                   odometry_noise_m2pm=FIG2_ODO_VAR_M2PM, field=cfg.field)
+                   odometry_noise_m2pm=FIG2_ODO_VAR_M2PM, field=cfg.field, plant=plant)
     body = sim.bodies[ROBOT_KEY]
     est = PoseEstimator(est_params, cfg.robot, initial=start)
     sim.set_torque(ROBOT_KEY, FIG2_TORQUE_NM, FIG2_TORQUE_NM)
@@ -139,11 +140,11 @@ FIG3A_START = Pose(-0.75, 0.55, -0.4)
 FIG3A_DRAG_N = 1.5
 
 
-def fig3a_setpoint(seed: int = 0, progress: Progress = _quiet) -> ScenarioResult:
+def fig3a_setpoint(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL) -> ScenarioResult:
     """setPosition to (0, 0, 0) from about 0.93 m away, a 1.5 N cable pulling back to its anchor."""
     cfg = default_config()
     script = Script([CableDrag(FIG3A_DRAG_N, anchor_x_m=-3.0, anchor_y_m=2.0)])
-    sim = Lockstep(cfg, FIG3A_START, script=script, seed=seed)
+    sim = Lockstep(cfg, FIG3A_START, script=script, seed=seed, plant=plant)
     t_cmd = 0.2
     sim.schedule(t_cmd, SetPosition(0.0, 0.0, 0.0, seq=1))
     trace = sim.run(6.0)
@@ -174,11 +175,11 @@ FIG3B_BLOCKS = ((3.0, 3.8), (7.0, 7.8))
 FIG3B_OCCLUSION = (5.0, 6.0)
 
 
-def fig3b_velocity(seed: int = 0, progress: Progress = _quiet) -> ScenarioResult:
+def fig3b_velocity(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL) -> ScenarioResult:
     """setVelocity 0.3 m/s at angle 0; the left wheel held twice; the marker hidden for 1 s."""
     cfg = default_config()
     script = Script([BlockedWheel("left", a, b) for a, b in FIG3B_BLOCKS])
-    sim = Lockstep(cfg, FIG3B_START, script=script, seed=seed)
+    sim = Lockstep(cfg, FIG3B_START, script=script, seed=seed, plant=plant)
     sim.camera.occlude(ROBOT_KEY, *FIG3B_OCCLUSION)
     t_cmd = 0.2
     sim.schedule(t_cmd, SetVelocity(0.3, 0.0, seq=1))
@@ -216,10 +217,10 @@ FIG3C_COMMANDS = ((0.2, 0.0), (2.5, 1.3), (4.5, 1.3))
 FIG3C_HALT_S = 6.5
 
 
-def fig3c_sequence(seed: int = 0, progress: Progress = _quiet) -> ScenarioResult:
+def fig3c_sequence(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL) -> ScenarioResult:
     """setVelocity 0.3 m/s at 0 rad, then twice at 1.3 rad, then halt."""
     cfg = default_config()
-    sim = Lockstep(cfg, FIG3C_START, seed=seed)
+    sim = Lockstep(cfg, FIG3C_START, seed=seed, plant=plant)
     for i, (t_s, angle) in enumerate(FIG3C_COMMANDS):
         sim.schedule(t_s, SetVelocity(0.3, angle, seq=i + 1))
     sim.schedule(FIG3C_HALT_S, Halt(seq=len(FIG3C_COMMANDS) + 1))
@@ -271,9 +272,10 @@ def _random_pose(rng: np.random.Generator, cfg: ControllerConfig) -> Pose:
                 float(rng.uniform(-math.pi, math.pi)))
 
 
-def battery_run(cfg: ControllerConfig, start: Pose, target: Pose, seed: int) -> dict[str, float]:
+def battery_run(cfg: ControllerConfig, start: Pose, target: Pose, seed: int,
+                plant: Plant = IDEAL) -> dict[str, float]:
     """One setPosition with heading; stops early once arrived and held for BATTERY_HOLD_S."""
-    sim = Lockstep(cfg, start, seed=seed)
+    sim = Lockstep(cfg, start, seed=seed, plant=plant)
     t_cmd = 0.2
     sim.schedule(t_cmd, SetPosition(target.x, target.y, target.h, seq=1))
     trace = sim.run(t_cmd)
@@ -293,7 +295,8 @@ def battery_run(cfg: ControllerConfig, start: Pose, target: Pose, seed: int) -> 
             "success": float(ok), "distance_m": start.distance_to(target)}
 
 
-def setpoint_battery(seed: int = 0, progress: Progress = _quiet, runs: int = BATTERY_RUNS) -> ScenarioResult:
+def setpoint_battery(seed: int = 0, progress: Progress = _quiet, runs: int = BATTERY_RUNS,
+                     plant: Plant = IDEAL) -> ScenarioResult:
     """``runs`` seeded random start and target poses across the field, each with a random heading.
 
     Success: the robot reports arrival and, after holding for 0.5 s, its true
@@ -304,7 +307,7 @@ def setpoint_battery(seed: int = 0, progress: Progress = _quiet, runs: int = BAT
     results, pairs = [], []
     for i in range(runs):
         start, target = _random_pose(rng, cfg), _random_pose(rng, cfg)
-        results.append(battery_run(cfg, start, target, seed=seed * 1000 + i))
+        results.append(battery_run(cfg, start, target, seed=seed * 1000 + i, plant=plant))
         pairs.append((start, target))
         progress(f"battery run {i + 1}/{runs}: {results[-1]['position_error_m'] * 1000:.2f} mm")
     pos = np.array([r["position_error_m"] for r in results])
@@ -336,13 +339,13 @@ def _square_drive(sim: Lockstep, speed: float = 1.0, leg_s: float = 1.5) -> floa
     return t + 1.0
 
 
-def latency_ablation(seed: int = 0, progress: Progress = _quiet) -> ScenarioResult:
+def latency_ablation(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL) -> ScenarioResult:
     """The same 1 m/s square drive with vision-latency compensation on, then off."""
     cfg = default_config()
     traces, rmse = {}, {}
     for label, on in (("with", True), ("without", False)):
         run_cfg = cfg.replace(estimator={"latency_compensation": on})
-        sim = Lockstep(run_cfg, Pose(-1.0, -1.0, 0.0), seed=seed)
+        sim = Lockstep(run_cfg, Pose(-1.0, -1.0, 0.0), seed=seed, plant=plant)
         duration = _square_drive(sim)
         trace = sim.run(duration)
         sel = trace["t"] >= 0.5
@@ -361,14 +364,15 @@ MISMATCH = {"mass_kg": 1.4, "inertia_kgm2": 0.6, "viscous_linear_nspm": 1.4,
             "viscous_angular_nmsprad": 1.4, "coulomb_force_n": 1.4, "coulomb_moment_nm": 0.6}
 
 
-def model_mismatch(seed: int = 0, progress: Progress = _quiet) -> ScenarioResult:
+def model_mismatch(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL) -> ScenarioResult:
     """True mass, inertia and friction ±40 % off the controller's model; MRAC on vs off."""
     cfg = default_config()
     true_robot = dataclasses.replace(cfg.robot, **{k: getattr(cfg.robot, k) * f for k, f in MISMATCH.items()})
     traces, rmse = {}, {}
     for label, on in (("adaptive", True), ("fixed", False)):
         run_cfg = cfg.replace(adaptive={"enabled": on})
-        sim = Lockstep(run_cfg, Pose(-1.0, -1.0, 0.0), true_robot=true_robot, seed=seed)
+        sim = Lockstep(run_cfg, Pose(-1.0, -1.0, 0.0), true_robot=true_robot, seed=seed,
+                       plant=plant)
         duration = _square_drive(sim, speed=1.5, leg_s=1.6)
         trace = sim.run(duration)
         sel = trace["t"] >= 0.5
