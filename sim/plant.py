@@ -22,8 +22,9 @@ odometry noise             2e-5 m² per metre rolled    σ ≈ 4.5 mm a metre: c
 torque delay               2 ms                        a motor board's serial link
 encoder delay              1 ms                        the encoder's sampling before the tick
 vision noise               1.5 × the filter's σ        the filter is tuned on a calm day
-camera bias                3 mm per axis, varying      calibration error drifting with lighting
-                           over 20 s, per camera
+camera bias                1 mm per axis, varying      calibration error drifting with lighting
+                           over 20 s, per camera       (a floor no controller can beat in ground
+                                                       truth: the robot knows only the camera)
 capture stamp jitter       2 ms                        a frame's timestamp is the frame
                                                        grabber's, not the shutter's
 mis-identifications        1 in 10,000 frames a robot  another robot's pattern read as this one
@@ -152,8 +153,30 @@ REALISTIC = Plant(
     torque_delay_s=0.002,
     encoder_delay_s=0.001,
     vision_sigma_scale=1.5,
-    vision_bias_m=0.003,
+    vision_bias_m=0.001,
     stamp_jitter_s=0.002,
     misid_probability=1e-4,
 )
 PLANTS: dict[str, Plant] = {"ideal": IDEAL, "realistic": REALISTIC}
+
+
+def factors(plant: Plant = REALISTIC) -> dict[str, Plant]:
+    """``plant``'s factors one at a time: {factor: the ideal plant with that factor alone}."""
+    w = plant.wheels
+    alone = {
+        "wheel radii": {"wheels": Wheels(radius_scale=w.radius_scale)},
+        "traction": {"wheels": Wheels(traction_mu=w.traction_mu, inertia_kgm2=w.inertia_kgm2)},
+        "lateral grip": {"wheels": Wheels(lateral_mu=w.lateral_mu)},
+        "back-EMF": {"wheels": Wheels(back_emf=w.back_emf)},
+        "wheelbase": {"wheel_base_scale": plant.wheel_base_scale},
+        "motor lag": {"motor_time_constant_s": plant.motor_time_constant_s},
+        "odometry noise": {"odometry_noise_m2pm": plant.odometry_noise_m2pm},
+        "delays": {"torque_delay_s": plant.torque_delay_s, "encoder_delay_s": plant.encoder_delay_s},
+        "vision noise": {"vision_sigma_scale": plant.vision_sigma_scale},
+        "camera bias": {"vision_bias_m": plant.vision_bias_m, "vision_bias_time_s": plant.vision_bias_time_s},
+        "stamp jitter": {"stamp_jitter_s": plant.stamp_jitter_s},
+        "mis-identification": {"misid_probability": plant.misid_probability,
+                               "misid_distance_m": plant.misid_distance_m,
+                               "misid_duration_s": plant.misid_duration_s},
+    }
+    return {name: dataclasses.replace(IDEAL, name=name, **changes) for name, changes in alone.items()}

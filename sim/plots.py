@@ -102,12 +102,33 @@ def _series(axes, trace: Trace) -> None:
     axes[-1].set_xlabel("t (s)")
 
 
+def _ablation_figure(plt, result: ScenarioResult):
+    """Per plant (ideal, each factor alone, all): success rate, p95 position and heading errors."""
+    table = result.extra["table"]
+    names = list(table)[::-1]  # ideal on top
+    fig, axes = plt.subplots(1, 3, figsize=(13, 0.35 * len(names) + 1.8), sharey=True, constrained_layout=True)
+    columns = (("success_rate", 100.0, "success at 5 mm / 1° (%)"),
+               ("p95_position_error_m", 1000.0, "p95 position error (mm)"),
+               ("p95_heading_error_rad", 180.0 / np.pi, "p95 heading error (°)"))
+    for ax, (key, scale, label) in zip(axes, columns):
+        values = [table[n][key] * scale for n in names]
+        ax.barh(names, values, color=["#c44" if n == "all" else "#888" if n == "ideal" else "#48c" for n in names])
+        ax.set_xlabel(label)
+        for y, value in enumerate(values):
+            ax.text(value, y, f" {value:.1f}", va="center", fontsize=8)
+    axes[1].axvline(5.0, color="k", lw=0.8, ls="--")  # the 5 mm tolerance
+    axes[2].axvline(1.0, color="k", lw=0.8, ls="--")  # the 1° tolerance
+    return fig
+
+
 def plot_result(result: ScenarioResult, path: str | Path) -> Path:
     """Write the scenario's figure to ``path`` (PNG) and return it."""
     plt = _pyplot()
     path = Path(path)
     if result.name == "setpoint-battery":
         fig = _battery_figure(plt, result)
+    elif result.name == "realism-ablation":
+        fig = _ablation_figure(plt, result)
     else:
         n = len(result.traces)
         fig = plt.figure(figsize=(12, 4.2 * n), constrained_layout=True)

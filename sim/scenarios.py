@@ -25,7 +25,7 @@ from racbot.sim.camera import CameraParams
 from racbot.sim.disturbances import BlockedWheel, CableDrag, Script
 from racbot.sim.field import FieldSim
 from racbot.sim.lockstep import ROBOT_KEY, Lockstep, Trace
-from racbot.sim.plant import IDEAL, Plant
+from racbot.sim.plant import IDEAL, REALISTIC, Plant, factors
 from racbot.wire.commands import Halt, SetPosition, SetVelocity
 
 Progress = Callable[[str], None]
@@ -384,6 +384,44 @@ def model_mismatch(seed: int = 0, progress: Progress = _quiet, plant: Plant = ID
     return ScenarioResult("model-mismatch", metrics, checks, traces, {"mismatch": MISMATCH})
 
 
+# --- Realism ablation: which of a real robot's factors costs what ------------
+
+ABLATION_RUNS = 20
+
+
+def realism_ablation(seed: int = 0, progress: Progress = _quiet, plant: Plant = REALISTIC,
+                     runs: int = ABLATION_RUNS) -> ScenarioResult:
+    """The setpoint battery on the ideal plant, each realistic factor alone, and all of them together.
+
+    The same ``runs`` random start and target poses for every plant (the ideal
+    plant asked for is taken as the realistic one: the ablation is of it).
+    Per plant: the success rate at 5 mm / 1° and the p95 position and
+    heading errors, in ground truth.
+    """
+    cfg = default_config()
+    plant = REALISTIC if plant is IDEAL else plant
+    rng = np.random.default_rng(seed)
+    poses = [(_random_pose(rng, cfg), _random_pose(rng, cfg)) for _ in range(runs)]
+    plants = {"ideal": IDEAL, **factors(plant), "all": plant}
+    metrics: dict[str, float | list[float]] = {}
+    table: dict[str, dict[str, float]] = {}
+    for name, each in plants.items():
+        results = [battery_run(cfg, start, target, seed=seed * 1000 + i, plant=each)
+                   for i, (start, target) in enumerate(poses)]
+        row = {"success_rate": float(np.mean([r["success"] for r in results])),
+               "p95_position_error_m": float(np.percentile([r["position_error_m"] for r in results], 95)),
+               "p95_heading_error_rad": float(np.percentile([r["heading_error_rad"] for r in results], 95))}
+        table[name] = row
+        key = name.replace(" ", "_").replace("-", "_").lower()
+        metrics.update({f"{key}_{k}": v for k, v in row.items()})
+        progress(f"{name:20s} success {row['success_rate'] * 100:5.1f} %  p95 {row['p95_position_error_m'] * 1000:6.2f} mm"
+                 f"  {math.degrees(row['p95_heading_error_rad']):6.2f} deg")
+    metrics["runs"] = float(runs)
+    checks = [("every run arrives on the ideal plant", table["ideal"]["success_rate"] == 1.0),
+              ("every run arrives on the realistic plant", table["all"]["success_rate"] == 1.0)]
+    return ScenarioResult("realism-ablation", metrics, checks, extra={"table": table})
+
+
 SCENARIOS: dict[str, Callable[..., ScenarioResult]] = {
     "fig2-filter": fig2_filter,
     "fig3a-setpoint": fig3a_setpoint,
@@ -392,4 +430,5 @@ SCENARIOS: dict[str, Callable[..., ScenarioResult]] = {
     "setpoint-battery": setpoint_battery,
     "latency-ablation": latency_ablation,
     "model-mismatch": model_mismatch,
+    "realism-ablation": realism_ablation,
 }

@@ -176,3 +176,17 @@ def test_racbot_scenario_runs_on_the_plant_asked_for_and_says_which():
         assert out[plant]["plant"] == plant and f"plant {plant}" in proc.stderr
     assert out["ideal"]["checks_passed"]
     assert out["realistic"]["estimate_rmse_m"] != out["ideal"]["estimate_rmse_m"]
+
+
+def test_the_realism_ablation_measures_each_factor_alone_and_all_together(tmp_path):
+    from racbot.sim.plant import factors
+    from racbot.sim.plots import plot_result
+    from racbot.sim.scenarios import realism_ablation
+
+    result = realism_ablation(runs=1)
+    table = result.extra["table"]
+    assert list(table) == ["ideal", *factors(), "all"] and len(table) == 14
+    assert table["ideal"]["success_rate"] == 1.0
+    assert result.metrics["camera_bias_p95_position_error_m"] == table["camera bias"]["p95_position_error_m"]
+    assert table["all"]["p95_position_error_m"] != table["ideal"]["p95_position_error_m"]
+    assert plot_result(result, tmp_path / "ablation.png").stat().st_size > 10_000
