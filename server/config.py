@@ -128,11 +128,9 @@ class KinematicGains:
     # Above |v_r| = lateral_bandwidth_max / √k_y the lateral gains are scheduled
     # down so ω_n stays at this value (the velocity loop must stay faster).
     lateral_bandwidth_max_radps: float = 12.0
-    # Terminal posture regulator (polar coordinates, Aicardi et al. 1995).
-    terminal_radius_m: float = 0.05
+    # Terminal regulator: the polar law (Aicardi et al. 1995) for a target without heading.
     k_rho_ps: float = 2.0
     k_alpha_ps: float = 3.0
-    k_theta: float = 1.5
     # Gentle near the goal: a turn towards a goal 2 mm away must not overshoot.
     terminal_v_max_mps: float = 0.15
     terminal_w_max_radps: float = 2.0
@@ -144,11 +142,27 @@ class KinematicGains:
     hold_heading_rad: float = 0.004
     resume_position_m: float = 0.003
     resume_heading_rad: float = 0.009
+    # Parking, with a heading given: a robot whose path ended more than approach_lateral_m beside the
+    # target's line (the regulator closes only the error along it and in heading) backs up along the
+    # line, approach_back_gain times that offset (within the min and max), and drives in again; at most
+    # approach_attempts times a command (and again after each arrival).  The heading leaves the target's
+    # by about atan(1.5 / approach_back_gain) on the way (4° here).
+    approach_lateral_m: float = 0.002
+    approach_back_gain: float = 20.0
+    approach_back_min_m: float = 0.06
+    approach_back_max_m: float = 0.3
+    approach_attempts: int = 3  # 0: never park (a lateral error stays)
 
     def __post_init__(self) -> None:
-        _check(self, positive=tuple(f.name for f in fields(self)))
+        _check(self, positive=tuple(f.name for f in fields(self) if f.name != "approach_attempts"),
+               non_negative=("approach_attempts",))
         if self.resume_position_m <= self.hold_position_m or self.resume_heading_rad <= self.hold_heading_rad:
             raise ConfigError("KinematicGains: resume thresholds must exceed hold thresholds (hysteresis)")
+        if self.approach_lateral_m >= self.resume_position_m:
+            raise ConfigError("KinematicGains: approach_lateral_m must be below resume_position_m (a robot "
+                              "held beside its target's line within approach_lateral_m must stay held)")
+        if self.approach_back_max_m < self.approach_back_min_m:
+            raise ConfigError("KinematicGains: approach_back_max_m must be at least approach_back_min_m")
 
 
 @dataclass(frozen=True, slots=True)
@@ -380,8 +394,6 @@ def bounds(cfg: ControllerConfig) -> dict[str, tuple[float, float, str | tuple[s
                               f"the lateral loop's damping k_h / (2 √k_y) within [{_DAMPING_MIN:g}, {_DAMPING_MAX:g}]"),
         "kinematic.k_h_pm": (2 * _DAMPING_MIN * math.sqrt(kin.k_y_pm2), 2 * _DAMPING_MAX * math.sqrt(kin.k_y_pm2),
                              f"the lateral loop's damping k_h / (2 √k_y) within [{_DAMPING_MIN:g}, {_DAMPING_MAX:g}]"),
-        "kinematic.k_theta": (0.0, 10.0, "above 10 the heading term drowns the terminal approach"),
-        "kinematic.terminal_radius_m": (0.0, 0.5, "the terminal regulator is for the last centimetres"),
         "kinematic.terminal_v_max_mps": (0.0, lim.v_max_mps, "at most limits.v_max_mps"),
         "kinematic.terminal_w_max_radps": (0.0, lim.w_max_radps, "at most limits.w_max_radps"),
         "kinematic.blend_time_s": (0.0, 1.0, "a blend into the regulator longer than 1 s is a second path"),
@@ -389,6 +401,12 @@ def bounds(cfg: ControllerConfig) -> dict[str, tuple[float, float, str | tuple[s
         "kinematic.hold_heading_rad": (0.0, 0.1, "a deadband, not a second tolerance"),
         "kinematic.resume_position_m": (0.0, 0.1, "a deadband, not a second tolerance"),
         "kinematic.resume_heading_rad": (0.0, 0.2, "a deadband, not a second tolerance"),
+        "kinematic.approach_lateral_m": (0.0, 0.05, "a deadband, not a second tolerance"),
+        "kinematic.approach_back_gain": (1.0, 100.0, ("backing up less than the offset turns the robot "
+                                                      "across its target's line", "a manoeuvre, not a second path")),
+        "kinematic.approach_back_min_m": (0.0, 1.0, "a manoeuvre, not a second path"),
+        "kinematic.approach_back_max_m": (0.0, 1.0, "a manoeuvre, not a second path"),
+        "kinematic.approach_attempts": (0.0, 20.0, "a robot that fails 20 manoeuvres is blocked: it holds"),
         "adaptive.lambda_v_ps": (0.0, 0.5 * cfg.control_rate_hz, discrete),
         "adaptive.lambda_w_ps": (0.0, 0.5 * cfg.control_rate_hz, discrete),
         "adaptive.bound_low": (0.05, 1.0, "a learned inertia or friction between 5 % and 100 % of the nominal"),

@@ -275,6 +275,7 @@ class Controller:
         self._stale_run = 0        # fresh frames applied in a row since the stall
         self._fault_reason: str | None = None
         self._replans = 0
+        self._approaches = 0  # manoeuvres (``_approach``) of the running setPosition since it started or arrived
         self.kicker = Kicker()
         self.loop_delay_s = 0.0  # the loop delay, filtered (see _DELAY_RISE_S)
         self.gain_scale = 1.0    # the feedback gains' schedule: 1 within the design delay
@@ -540,6 +541,7 @@ class Controller:
             self._target = target if target is not None else Pose(command.x, command.y, pose.h)
             self._heading_given = command.h is not None
             self._arrived = False
+            self._approaches = 0
             self._settled_since_s = None
             self._path_end_s = None
             self._anchor_pending = False
@@ -754,6 +756,11 @@ class Controller:
             else:
                 self._brake(now_s, pose, v_meas, w_meas, self._halt_reason)
             ref = self.planner.sample(now_s)
+        if (ref is not None and mode is _POSITION and self._heading_given and not self._anchor_pending
+                and self._approaches < cfg.kinematic.approach_attempts and self.planner.finished(now_s)
+                and self._target is not None and self.terminal.wants_approach(pose, self._target)
+                and self._approach(now_s, pose, v_meas, w_meas)):
+            ref = self.planner.sample(now_s)
         if mode is _HALTING and not self._anchor_pending and self.planner.finished(now_s):
             self.mode = _HALTED
             events.append(ControllerEvent(now_s, "halted", self._active_seq, self._halt_reason))
@@ -787,6 +794,7 @@ class Controller:
                 self._settled_since_s = now_s
             elif now_s - self._settled_since_s >= _ARRIVAL_DWELL_S:
                 self._arrived = True
+                self._approaches = 0  # a push after arrival may be parked again
                 events.append(ControllerEvent(now_s, "arrived", self._active_seq, "within tolerance of the target and settled"))
 
         # Limits on the output, whatever the reference does: the active speed limit (or the
@@ -810,6 +818,34 @@ class Controller:
         return TickResult(alloc.torque_left_nm, alloc.torque_right_nm, snap, tuple(events), False)
 
     # -- helpers --------------------------------------------------------------
+
+    def _approach(self, now_s: float, pose: Pose, v_meas: float, w_meas: float) -> bool:
+        """Park: plan the running setPosition again through a pose on the target's line behind it
+        (ahead of it if behind is off the field), ``approach_back_gain`` times the robot's offset
+        beside that line away.  False when neither fits on the field."""
+        target, k = self._target, self.config.kinematic
+        assert target is not None
+        beside = abs(TerminalRegulator.offsets(pose, target)[1])
+        back = min(max(k.approach_back_gain * beside, k.approach_back_min_m), k.approach_back_max_m)
+        c, s = math.cos(target.h), math.sin(target.h)
+        field, margin = self.config.field, self.config.robot.body_radius_m
+        for sign in (-1.0, 1.0):
+            x, y = target.x + sign * back * c, target.y + sign * back * s
+            if field.contains(x + math.copysign(margin, x), y + math.copysign(margin, y)):
+                break
+        else:
+            return False
+        v_cap, w_cap = self.limiter.v_limit, self.limiter.w_limit
+        v0 = v_cap if v_meas > v_cap else (-v_cap if v_meas < -v_cap else v_meas)
+        w0 = w_cap if w_meas > w_cap else (-w_cap if w_meas < -w_cap else w_meas)
+        if not self.planner.approach(now_s, pose, Pose(x, y, target.h), v0, w0):
+            return False
+        self._approaches += 1
+        self.limiter.reset(v0, w0)
+        self._path_end_s = None
+        self._settled_since_s = None
+        self.terminal.reset()
+        return True
 
     def _lagging(self, now_s: float, mode: Mode, pose: Pose, ref: Reference) -> bool:
         """Whether the reference has run too far from the estimate to be followed."""

@@ -19,22 +19,23 @@ damping positive when driving backwards; ``k_h0`` keeps heading correction at
 rate-limited ω_d lagging a large lateral swing would otherwise feed a growing
 oscillation; a large lateral error is closed at a bounded approach angle.
 
-**Terminal posture regulator.**  With ``v_r = 0`` Kanayama's law stops
-correcting ``y_e`` (Brockett: no smooth time-invariant feedback stabilises a
-unicycle's pose).  Near the goal the controller hands over to the polar
-Lyapunov law of Aicardi, Casalino, Bicchi and Balestrino (1995): with ``e``
-the distance to the goal, ``α`` the goal's bearing from the heading and ``θ``
-the bearing from the goal heading::
-
-    v = k_ρ e cos α
-    ω = k_α α + k_ρ (cos α sin α / α)(α + k_θ θ)
-
-``V = ½(e² + α² + k_θ θ²)`` has ``V̇ = −k_ρ cos²α e² − k_α α² ≤ 0``.  The
-law drives backwards when the goal is behind (the same law for the robot
-turned by π).  Inside a deadband around the goal (with hysteresis) it stops
-chasing measurement noise and only holds: ``v = k_x x_e``, ``ω = k_hold h_e``.
-Its output is bounded (``terminal_v_max_mps``, ``terminal_w_max_radps``) so
-the turn towards a goal a few millimetres to the side never overshoots.
+**Terminal regulator.**  With ``v_r = 0`` Kanayama's law stops correcting
+``y_e`` (Brockett: no smooth time-invariant feedback stabilises a unicycle's
+pose).  When the path has ended the controller hands over to a regulator that
+never chases the lateral error itself.  With a goal heading it closes the error
+along the robot's heading and in heading (``v = k_x x_e``, ``ω = k_hold h_e``);
+a robot left more than ``approach_lateral_m`` beside the goal's line is given a
+manoeuvre instead (the controller plans it: back up along the line, drive in
+again, tracked by Kanayama's law while the reference moves), as a driver
+parks.  The polar Lyapunov law of Aicardi, Casalino, Bicchi and Balestrino
+(1995) with its heading term, tried first, turned a robot 12 mm beside its goal
+by 155° and back on a plant with slip, motor lag and a camera bias, and never
+settled.  Without a goal heading the polar law's bearing part remains: with
+``e`` the distance to the goal and ``α`` its bearing from the heading,
+``v = k_ρ e cos α``, ``ω = k_α α``, driving backwards when the goal is behind.
+Inside a deadband around the goal (with hysteresis) the regulator stops chasing
+measurement noise and only holds.  Its output is bounded
+(``terminal_v_max_mps``, ``terminal_w_max_radps``).
 
 **Output limits** (:class:`OutputLimiter`, like ros2 diff_drive's
 ``speed_limiter``), whatever the reference or the feedback ask:
@@ -96,18 +97,20 @@ def kanayama(error: Pose, v_r: float, w_r: float, gains: KinematicGains,
     return v_d, w_d
 
 
-def _sinc_cos(alpha: float) -> float:
-    """cos α · sin α / α, continuous at α = 0."""
-    if abs(alpha) < 1e-6:
-        return 1.0
-    return math.cos(alpha) * math.sin(alpha) / alpha
-
-
 class TerminalRegulator:
     """Drives the last centimetres to a fixed pose without chattering.
 
     State: whether it is holding (inside the deadband) and whether it drives
     backwards.  Call :meth:`reset` when a new goal is set.
+
+    With a heading given it never turns towards the goal: it closes the error
+    along the goal's line and in heading only (the hold law), and says when the
+    robot stands too far beside that line (:meth:`wants_approach`): the
+    controller then plans a manoeuvre (back up along the line, drive in again),
+    which the tracking law follows while the lateral error is closed.  Driven
+    by the polar law instead, a robot 12 mm beside its goal on a plant with
+    slip, motor lag and vision bias turned 155° and back and never settled.
+    Without a heading the polar law (α only) turns towards the goal and drives.
     """
 
     def __init__(self, gains: KinematicGains) -> None:
@@ -119,38 +122,53 @@ class TerminalRegulator:
         self.holding = False
         self.reverse = None
 
+    @staticmethod
+    def offsets(robot: Pose, goal: Pose) -> tuple[float, float]:
+        """The robot's (along, beside) offsets from the goal, in the goal's frame (m)."""
+        c, s = math.cos(goal.h), math.sin(goal.h)
+        dx, dy = robot.x - goal.x, robot.y - goal.y
+        return c * dx + s * dy, c * dy - s * dx
+
+    def wants_approach(self, robot: Pose, goal: Pose) -> bool:
+        """Heading given: whether the robot, not holding, stands beyond ``approach_lateral_m`` beside the goal's line."""
+        return not self.holding and abs(self.offsets(robot, goal)[1]) > self.gains.approach_lateral_m
+
     def command(self, robot: Pose, goal: Pose, heading_given: bool) -> tuple[float, float]:
         g = self.gains
         err = pose_error(robot, goal)
         dist = math.hypot(err.x, err.y)
-        heading_err = abs(err.h) if heading_given else 0.0
 
-        if self.holding:
-            if dist > g.resume_position_m or heading_err > g.resume_heading_rad:
-                self.holding = False
-        elif dist < g.hold_position_m and heading_err < g.hold_heading_rad:
-            self.holding = True
-        if self.holding or dist < g.hold_position_m:
-            # Hold: longitudinal and heading only; the lateral error is inside the deadband.
-            return g.k_x_ps * err.x, (g.k_hold_h_radps * err.h if heading_given else 0.0)
-
-        # Choose the driving direction once per approach, with hysteresis.
-        bearing = math.atan2(err.y, err.x)
-        if self.reverse is None:
-            self.reverse = abs(bearing) > math.pi / 2
-        elif self.reverse and abs(bearing) < math.pi / 2 - 0.4:
-            self.reverse = False
-        elif not self.reverse and abs(bearing) > math.pi / 2 + 0.4:
-            self.reverse = True
-
-        sign = -1.0 if self.reverse else 1.0
-        alpha = wrap_angle(bearing + (math.pi if self.reverse else 0.0))
-        v = sign * g.k_rho_ps * dist * math.cos(alpha)
         if heading_given:
-            # θ: the line to the goal seen from the goal's heading (flipped when reversing).
-            theta = wrap_angle(alpha - err.h)
-            w = g.k_alpha_ps * alpha + g.k_rho_ps * _sinc_cos(alpha) * (alpha + g.k_theta * theta)
+            heading_err = abs(err.h)
+            if self.holding:
+                if dist > g.resume_position_m or heading_err > g.resume_heading_rad:
+                    self.holding = False
+            else:
+                along, beside = self.offsets(robot, goal)
+                if (abs(along) < g.hold_position_m and abs(beside) <= g.approach_lateral_m
+                        and heading_err < g.hold_heading_rad):
+                    self.holding = True
+            v = g.k_x_ps * err.x
+            w = g.k_hold_h_radps * err.h
         else:
+            if self.holding:
+                if dist > g.resume_position_m:
+                    self.holding = False
+            elif dist < g.hold_position_m:
+                self.holding = True
+            if self.holding or dist < g.hold_position_m:
+                return g.k_x_ps * err.x, 0.0
+            # Choose the driving direction once per approach, with hysteresis.
+            bearing = math.atan2(err.y, err.x)
+            if self.reverse is None:
+                self.reverse = abs(bearing) > math.pi / 2
+            elif self.reverse and abs(bearing) < math.pi / 2 - 0.4:
+                self.reverse = False
+            elif not self.reverse and abs(bearing) > math.pi / 2 + 0.4:
+                self.reverse = True
+            sign = -1.0 if self.reverse else 1.0
+            alpha = wrap_angle(bearing + (math.pi if self.reverse else 0.0))
+            v = sign * g.k_rho_ps * dist * math.cos(alpha)
             w = g.k_alpha_ps * alpha
         v = min(max(v, -g.terminal_v_max_mps), g.terminal_v_max_mps)
         w = min(max(w, -g.terminal_w_max_radps), g.terminal_w_max_radps)

@@ -429,17 +429,38 @@ class Planner:
         self._plan(now_s, start, brake, self._cmd)
         return True
 
+    def approach(self, now_s: float, start: Pose, via: Pose, v_mps: float = 0.0, w_radps: float = 0.0) -> bool:
+        """Plan the running set_position again through ``via``: a manoeuvre, as a driver parks.
+
+        For a robot that ended beside its target: the path runs from ``start`` (moving at
+        ``(v_mps, w_radps)``, braked first) to ``via``, a pose on the target's line (its
+        heading, some way behind or ahead), then straight along that line to the target,
+        so the tracking law closes the lateral error while the path moves, with no turn
+        in place towards a goal a few millimetres to the side.  The running command stays
+        the one answered (sending it again keeps this plan; ``replan`` plans it directly).
+        Returns False, changing nothing, unless a set_position with a heading is running.
+        """
+        if self._mode != "position" or self._cmd is None or self._cmd[2] is None:
+            return False
+        _check_finite(now_s, v_mps, w_radps)
+        now_s, start, via = float(now_s), _pose(start), _pose(via)
+        brake = []
+        if abs(v_mps) > REST_EPS or abs(w_radps) > REST_EPS:
+            p = _Pieces(now_s, start.x, start.y, start.h, float(v_mps), float(w_radps))
+            p.brake(self.limits)
+            brake.append(p)
+        target_x, target_y, th, v_cap = self._cmd
+        t0, origin = (brake[0].end_s, Pose(*brake[0].end[:3])) if brake else (now_s, start)
+        first, mid = _fastest(t0, origin, (via.x, via.y, via.h, v_cap), self.limits)
+        second, final = _fastest(max(s.end_s for s in first), mid, self._cmd, self.limits)
+        self._set_plan("position", brake + first + second, final, final, self._cmd)
+        return True
+
     def _plan(self, now_s: float, start: Pose, brake: list[_Pieces], cmd: tuple) -> None:
         """The fastest candidate path to ``cmd`` from ``start``, or from where ``brake`` ends."""
-        target_x, target_y, th, v_cap = cmd
         t0, origin = (brake[0].end_s, Pose(*brake[0].end[:3])) if brake else (now_s, start)
-        best: tuple[float, list, Pose] | None = None
-        for segs, final in _candidates(t0, origin, target_x, target_y, th, v_cap, self.limits):
-            end_s = max(s.end_s for s in segs)
-            if best is None or end_s < best[0] - 1e-9:
-                best = (end_s, segs, final)
-        assert best is not None
-        self._set_plan("position", brake + best[1], best[2], best[2], cmd)
+        segs, final = _fastest(t0, origin, cmd, self.limits)
+        self._set_plan("position", brake + segs, final, final, cmd)
 
     def limit_lead(self, robot: Pose, lead_max_m: float) -> None:
         """Velocity mode: pull the reference back to at most ``lead_max_m`` ahead of the robot.
@@ -479,6 +500,18 @@ def _check_finite(*values: float) -> None:
 def _pose(pose: Pose) -> Pose:
     _check_finite(*pose)
     return Pose(float(pose.x), float(pose.y), wrap_angle(float(pose.h)))
+
+
+def _fastest(t0: float, start: Pose, cmd: tuple, lim: Limits) -> tuple[list, Pose]:
+    """(segments, final pose) of the candidate path to ``cmd`` = (x, y, h | None, v_cap) that ends first."""
+    target_x, target_y, th, v_cap = cmd
+    best: tuple[float, list, Pose] | None = None
+    for segs, final in _candidates(t0, start, target_x, target_y, th, v_cap, lim):
+        end_s = max(s.end_s for s in segs)
+        if best is None or end_s < best[0] - 1e-9:
+            best = (end_s, segs, final)
+    assert best is not None
+    return best[1], best[2]
 
 
 def _candidates(t0: float, start: Pose, tx: float, ty: float, th: float | None, v_cap: float,

@@ -1,4 +1,4 @@
-"""Pose error, Kanayama tracking and the terminal posture regulator on an ideal unicycle."""
+"""Pose error, Kanayama tracking and the terminal regulator on an ideal unicycle."""
 
 import math
 
@@ -81,35 +81,52 @@ def test_kanayama_converges_onto_a_straight_reference(v_r):
     assert abs(err.y) < 1e-3 and abs(err.x) < 1e-3 and abs(err.h) < 1e-2
 
 
-def _regulate(start: Pose, goal: Pose, heading_given: bool, seconds: float = 8.0) -> Pose:
+def _regulate(start: Pose, goal: Pose, heading_given: bool, seconds: float = 8.0) -> tuple[Pose, float, TerminalRegulator]:
+    """The regulator alone on an ideal unicycle: (end pose, worst heading error on the way, regulator)."""
     g = KinematicGains()
     reg = TerminalRegulator(g)
     dt = 0.002
-    robot = start
+    robot, worst = start, abs(wrap_angle(goal.h - start.h))
     for _ in range(int(seconds / dt)):
         v, w = reg.command(robot, goal, heading_given)
         v = max(-0.5, min(0.5, v))
         w = max(-6.0, min(6.0, w))
         robot = _drive(robot, v, w, dt)
-    return robot
+        worst = max(worst, abs(wrap_angle(goal.h - robot.h)))
+    return robot, worst, reg
 
 
 @settings(max_examples=40, deadline=None)
 @given(st.floats(-0.05, 0.05), st.floats(-0.05, 0.05), st.floats(-math.pi, math.pi), st.floats(-math.pi, math.pi))
-def test_terminal_regulator_reaches_the_pose_from_a_grid_of_starts(x, y, h, goal_h):
-    # Pure lateral offsets included: Kanayama with v_r = 0 cannot fix those.
+def test_terminal_regulator_with_a_heading_closes_along_and_heading_and_never_turns_away(x, y, h, goal_h):
+    # With a goal heading the regulator closes the error along the goal's line and in heading,
+    # never turning the robot further from the goal heading than it started; what is left beside
+    # the line is the controller's to park (wants_approach), not a turn towards a goal mm away.
     goal = Pose(0.0, 0.0, goal_h)
-    end = _regulate(Pose(x, y, h), goal, heading_given=True)
+    start = Pose(x, y, h)
+    end, worst, reg = _regulate(start, goal, heading_given=True)
     g = KinematicGains()
-    assert end.distance_to(goal) <= g.resume_position_m
-    assert abs(wrap_angle(goal_h - end.h)) <= g.resume_heading_rad
+    along, beside = TerminalRegulator.offsets(end, goal)
+    assert abs(along) <= g.hold_position_m
+    assert abs(wrap_angle(goal_h - end.h)) <= g.hold_heading_rad
+    assert worst <= abs(wrap_angle(goal_h - h)) + 1e-9
+    assert reg.wants_approach(end, goal) == (abs(beside) > g.approach_lateral_m)
+    assert reg.holding == (abs(beside) <= g.approach_lateral_m)
 
 
-def test_terminal_regulator_fixes_a_pure_lateral_error():
-    # 4 mm straight to the side, same heading: the case behind the paper's 1-2 cm y error.
-    end = _regulate(Pose(0.0, 0.004, 0.0), Pose(0.0, 0.0, 0.0), heading_given=True)
-    assert end.distance_to(Pose(0, 0, 0)) < KinematicGains().hold_position_m * 1.01
-    assert abs(end.h) < KinematicGains().resume_heading_rad
+@settings(max_examples=40, deadline=None)
+@given(st.floats(-0.05, 0.05), st.floats(-0.05, 0.05), st.floats(-math.pi, math.pi))
+def test_terminal_regulator_without_a_heading_reaches_the_position(x, y, h):
+    goal = Pose(0.0, 0.0, 0.0)
+    end, _, reg = _regulate(Pose(x, y, h), goal, heading_given=False)
+    assert end.distance_to(goal) <= KinematicGains().resume_position_m
+    assert reg.holding
+
+
+def test_terminal_regulator_offsets_are_in_the_goal_frame():
+    # A goal facing +y: a robot 1 cm to its left (-x) and 2 cm ahead (+y).
+    along, beside = TerminalRegulator.offsets(Pose(-0.01, 0.02, 0.0), Pose(0.0, 0.0, math.pi / 2))
+    assert along == pytest.approx(0.02) and beside == pytest.approx(0.01)
 
 
 def test_terminal_regulator_holds_still_inside_the_deadband():

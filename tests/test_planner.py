@@ -220,6 +220,38 @@ def test_resending_the_target_keeps_the_plan():
     assert p.sample(0.5) == before and end_time(p) == pytest.approx(t_end)
 
 
+@pytest.mark.parametrize("beside, via_x", [(0.012, -0.24), (-0.004, -0.06), (0.012, 0.24)])
+def test_an_approach_parks_through_a_pose_on_the_targets_line(beside, via_x):
+    # A robot at rest 12 mm (or 4 mm) beside its target's line, facing the target heading: the plan
+    # goes to the via pose (backing up, or ahead), then along the line to the target, within every
+    # limit, continuous, consistent, never turning far from the target heading.
+    target = Pose(1.0, 0.5, 0.3)
+    c, s = math.cos(target.h), math.sin(target.h)
+    robot = Pose(target.x - s * beside, target.y + c * beside, target.h)
+    p = planned(robot, target.x, target.y, target.h)
+    t0 = end_time(p) + 0.1
+    via = Pose(target.x + c * via_x, target.y + s * via_x, target.h)
+    assert p.approach(t0, robot, via)
+    t_end = end_time(p)
+    ts, X = rollout(p, t0, t_end + 0.01)
+    check_limits(X)
+    check_kinematics(X)
+    assert np.hypot(X[:, 0] - via.x, X[:, 1] - via.y).min() < 1e-6
+    assert np.abs([wrap_angle(h - target.h) for h in X[:, 2]]).max() < math.radians(8.0)
+    end = p.sample(t_end + 0.01)
+    assert Pose(end.x, end.y, end.h).distance_to(target) < 1e-9 and abs(wrap_angle(end.h - target.h)) < 1e-9
+    assert p.target == target
+    p.set_position(t0 + 0.2, robot, target.x, target.y, target.h)  # the same command again keeps the manoeuvre
+    assert end_time(p) == pytest.approx(t_end)
+
+
+def test_an_approach_needs_a_set_position_with_a_heading():
+    p = planned(Pose(0.0, 0.0, 0.0), 1.0, 0.0, None)
+    assert not p.approach(10.0, Pose(1.0, 0.01, 0.0), Pose(0.8, 0.0, 0.0))
+    p.hold(10.0, Pose(1.0, 0.0, 0.0))
+    assert not p.approach(10.0, Pose(1.0, 0.01, 0.0), Pose(0.8, 0.0, 0.0))
+
+
 def test_new_target_while_moving_brakes_then_replans():
     p = Planner(LIM)
     p.hold(0.0, Pose(0.0, 0.0, 0.0))

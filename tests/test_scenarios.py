@@ -33,6 +33,22 @@ def test_fig3a_setpoint_against_the_cable_drag(results):
     assert math.isfinite(m["settle_time_s"])
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fig3a_on_the_realistic_plant_parks_instead_of_turning_round(seed):
+    # On the realistic plant the path ends 5-12 mm beside the target (slip, radii, drag, camera
+    # bias). The polar regulator turned such a robot 155 deg and back and never settled (seeds 0-2:
+    # worst 156, 179, 15 deg); parking backs up along the target's line and drives in again.
+    from racbot.sim.plant import REALISTIC
+    result = SCENARIOS["fig3a-setpoint"](seed=seed, plant=REALISTIC)
+    assert all(ok for _, ok in result.checks), result.metrics
+    assert math.isfinite(result.metrics["arrived_event_s"])
+    run = result.traces["run"]
+    after = run["terminal"] > 0
+    assert after.any()
+    first = int(after.argmax())
+    assert max(abs(math.remainder(h, math.tau)) for h in run["h"][first:]) <= math.radians(10.0)
+
+
 def test_fig3b_recovers_from_blocked_wheels_and_occlusion(results):
     m = results("fig3b-velocity").metrics
     assert all(math.isfinite(r) for r in m["recovery_times_s"])  # back within 1 cm of the line
