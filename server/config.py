@@ -228,13 +228,27 @@ class EstimatorParams:
     initial_sigma_m: float = 0.5
     initial_sigma_rad: float = 1.0
     gate_chi2: float = 16.27
+    # Re-localisation from frames the gate rejects, when they run in a chain (each within
+    # chain_sigmas of the last, carried by odometry, and at most chain_gap_s after it) whose mean
+    # fails the gate too: a chain of relocalize_frames within relocalize_near_m of the estimate is
+    # this robot (two touching robots' centres are 0.18 m apart: the estimate had drifted, by slip,
+    # a push or a model error); a farther one re-seeds only after reset_after_rejections frames
+    # over reseed_after_s (a robot carried away; another robot read as this one for less than that
+    # is never taken).
     reset_after_rejections: int = 30
+    relocalize_frames: int = 8
+    relocalize_near_m: float = 0.15
+    reseed_after_s: float = 1.5
+    chain_sigmas: float = 5.0
+    chain_gap_s: float = 0.25
     history_s: float = 0.5
     latency_compensation: bool = True
 
     def __post_init__(self) -> None:
         _check(self, positive=("vision_sigma_m", "vision_sigma_rad", "initial_sigma_m", "initial_sigma_rad",
-                               "gate_chi2", "reset_after_rejections", "history_s", "odo_floor_m", "odo_floor_rad"),
+                               "gate_chi2", "reset_after_rejections", "history_s", "odo_floor_m", "odo_floor_rad",
+                               "relocalize_frames", "relocalize_near_m", "reseed_after_s", "chain_sigmas",
+                               "chain_gap_s"),
                non_negative=("odo_k_d", "odo_k_h", "odo_k_dh_radpm", "odo_wheel_var_m2pm"))
 
 

@@ -12,7 +12,7 @@ Params   ``EstimatorParams``: odometry noise ``odo_k_d``, ``odo_k_h``,
          ``odo_k_dh_radpm`` (rad/m), ``odo_wheel_var_m2pm`` (m²/m),
          ``odo_floor_m``, ``odo_floor_rad``; vision
          noise ``vision_sigma_m``, ``vision_sigma_rad``; ``initial_sigma_*`` for
-         a pose given by the caller; ``gate_chi2``, ``reset_after_rejections``,
+         a pose given by the caller; ``gate_chi2``, the chain of re-localisation,
          ``history_s`` (s), ``latency_compensation``.  ``RobotParams.wheel_base_m`` (b).
 
 Prediction (errata eqs. 14-21)::
@@ -28,8 +28,13 @@ Update (eqs. 22-23): filterpy's ``ExtendedKalmanFilter.update`` with
 ``z = (x, y, h)``, ``H = I``, the heading residual wrapped and
 ``R = diag(σ_m², σ_m², σ_rad²)`` (Joseph form).  A new frame is gated on its
 innovation: ``d² = νᵀ (P + R)⁻¹ ν > gate_chi2`` rejects it and leaves the state
-untouched; after ``reset_after_rejections`` consecutive rejections the next
-rejected frame re-seeds the filter (``RESET``).
+untouched.  Rejected frames that agree with each other (a chain: each the pose
+the previous one implies after the same odometry) re-localise the filter: a
+chain of ``relocalize_frames`` within ``relocalize_near_m`` of the estimate at
+once (no other robot comes that close: the estimate had drifted), a farther one
+only after ``reset_after_rejections`` frames over ``reseed_after_s`` (another
+robot read as this one for less never takes the estimate: the identity swap).
+The frame that completes a chain re-seeds the filter (``RESET``).
 
 Latency: every tick is kept for ``history_s`` with its wheel travel, the
 posterior at its time and the accepted frames captured before the next tick.
@@ -194,7 +199,12 @@ class PoseEstimator:
         self._last_tick_s = now_s
         self._initialized = False
         self._live: _State | None = None
-        self._consecutive_rejections = 0
+        # Rejected frames that agree with each other (``_chained``): (first, last capture,
+        # the world-frame transform (θ, tx, ty) from the prior to the last one, the
+        # innovations (dx, dy, dh) of the chain's newest frames).
+        self._chain: tuple[float, float, tuple[float, float, float], deque] | None = None
+        self._rejected_prior = (0.0, 0.0, 0.0)  # the pose the last frame the gate refused was tested against
+        self._rejected_si = np.eye(3)            # ... and its innovation's S⁻¹
         self._applied = self._outliers = self._too_late = self._out_of_order = self._resets = 0
         self._newest_capture_s: float | None = None
         self._stats: EstimatorStats | None = None
@@ -279,11 +289,11 @@ class PoseEstimator:
         nxt = hist[j + 1] if j + 1 < len(hist) else None
         s = self._advance(entry.state, entry.t_s, entry.frames, nxt, new=frame)  # type: ignore[arg-type]
         if s is None:
-            self._consecutive_rejections += 1
-            if self._consecutive_rejections <= self._p.reset_after_rejections:
+            seed = self._chained(t_c, frame)
+            if seed is None:
                 self._outliers += 1
                 return VisionOutcome.OUTLIER
-            self._seed(t_c, self._frame_state(frame))
+            self._seed(t_c, seed)
             self._resets += 1
             self._accept(t_c)
             return VisionOutcome.RESET
@@ -337,9 +347,68 @@ class PoseEstimator:
 
     def _accept(self, t_c: float) -> None:
         self._applied += 1
-        self._consecutive_rejections = 0
         if self._newest_capture_s is None or t_c > self._newest_capture_s:
             self._newest_capture_s = t_c
+
+    def _chained(self, t_c: float, frame: _Frame) -> _State | None:
+        """The state to re-seed at if the rejected ``frame`` completes a chain that re-localises, else None.
+
+        A chain links rejected frames that agree with each other: each is the pose the last
+        one implies, carried by the same odometry (the world-frame transform from the filter's
+        prior to the frame stays put while both roll on the same wheels), within
+        ``chain_sigmas`` of the vision noise of two frames, at most ``chain_gap_s`` apart.
+        Frames the gate accepts in between leave a chain alone (a biased estimate still
+        accepts the luckiest frames).  A chain re-localises only when its mean innovation
+        fails the gate too: frames rejected for noise alone scatter around the estimate and
+        their mean does not (a vision noise above the filter's R rejects a few per cent of
+        frames at rest).  Random outliers never chain; another robot read as this one does,
+        so only a chain near the estimate is taken at once.
+        """
+        p = self._p
+        px, py, ph = self._rejected_prior
+        _, fx, fy, fh = frame
+        theta = wrap_angle(fh - ph)
+        c, sn = math.cos(theta), math.sin(theta)
+        transform = (theta, fx - (c * px - sn * py), fy - (sn * px + c * py))
+        chain = self._chain
+        if chain is not None and abs(t_c - chain[1]) > p.chain_gap_s:
+            chain = None
+        if chain is not None:
+            ct, tx, ty = chain[2]
+            c, sn = math.cos(ct), math.sin(ct)
+            ex, ey = c * px - sn * py + tx - fx, sn * px + c * py + ty - fy
+            eh = wrap_angle(ph + ct - fh)
+            reach_m = p.chain_sigmas * math.sqrt(2.0) * p.vision_sigma_m
+            reach_rad = p.chain_sigmas * math.sqrt(2.0) * p.vision_sigma_rad
+            if ex * ex + ey * ey > reach_m * reach_m or abs(eh) > reach_rad:
+                chain = None
+        if chain is None:
+            chain = (t_c, t_c, transform, deque(maxlen=max(p.reset_after_rejections, p.relocalize_frames)))
+        innovations = chain[3]
+        innovations.append((fx - px, fy - py, theta))
+        self._chain = chain = (min(chain[0], t_c), max(chain[1], t_c), transform, innovations)
+        n = len(innovations)
+        if n >= p.relocalize_frames:
+            mean = self._mean_innovation(innovations, p.relocalize_frames)
+            if mean[0] ** 2 + mean[1] ** 2 <= p.relocalize_near_m ** 2 and self._fails_gate(mean):
+                r = self._R
+                return (px + mean[0], py + mean[1], wrap_angle(ph + mean[2]), r[0, 0], 0.0, 0.0, r[1, 1], 0.0, r[2, 2])
+        if n >= p.reset_after_rejections and chain[1] - chain[0] >= p.reseed_after_s \
+                and self._fails_gate(self._mean_innovation(innovations, n)):
+            return self._frame_state(frame)
+        return None
+
+    @staticmethod
+    def _mean_innovation(innovations: deque, k: int) -> tuple[float, float, float]:
+        """The mean of the last ``k`` innovations (heading on the circle)."""
+        last = list(islice(innovations, len(innovations) - k, None))
+        return (sum(v[0] for v in last) / k, sum(v[1] for v in last) / k,
+                math.atan2(sum(math.sin(v[2]) for v in last), sum(math.cos(v[2]) for v in last)))
+
+    def _fails_gate(self, nu: tuple[float, float, float]) -> bool:
+        """Whether an innovation ν fails the gate of the last frame refused: νᵀ S⁻¹ ν > gate_chi2."""
+        v = np.array(nu)
+        return float(v @ self._rejected_si @ v) > self._p.gate_chi2
 
     def _seed(self, t_s: float, state: _State) -> None:
         """Start the filter at ``state`` at time ``t_s``; carry it through the recorded later ticks."""
@@ -356,7 +425,7 @@ class PoseEstimator:
             prev = tick
         self._live = s
         self._initialized = True
-        self._consecutive_rejections = 0
+        self._chain = None
 
     def _advance(self, s: _State, t_a: float, frames: list[_Frame], tick: _Tick | None,
                  new: _Frame | None = None) -> _State | None:
@@ -407,6 +476,8 @@ class PoseEstimator:
             # ekf.y and ekf.SI are the innovation and S⁻¹ = (H P Hᵀ + R)⁻¹ of the prior.
             d2 = float((ekf.y.T @ ekf.SI @ ekf.y).item())
             if d2 > self._p.gate_chi2:
+                self._rejected_prior = (s[0], s[1], s[2])
+                self._rejected_si = ekf.SI.copy()
                 return None
         x, y, h = ekf.x.ravel().tolist()
         pxx, pxy, pxh, _, pyy, pyh, _, _, phh = ekf.P.ravel().tolist()

@@ -172,6 +172,7 @@ class Camera:
         self._real_rng = np.random.default_rng([seed, 12])
         self._bias: dict[int, tuple[float, float, float]] = {}  # camera -> (bx, by, at time)
         self._misid: dict[Hashable, tuple[float, float, float, float]] = {}  # key -> (until, dx, dy, dh)
+        self._swaps: dict[Hashable, list[tuple[float, float, float, float, float]]] = {}  # misidentify()
 
     @property
     def stats(self) -> CameraStats:
@@ -184,6 +185,24 @@ class Camera:
         if t_end_s < t_start_s:
             raise ValueError(f"occlude: t_end_s ({t_end_s!r}) must be >= t_start_s ({t_start_s!r})")
         self._occlusions.setdefault(key, []).append((t_start_s, t_end_s))
+
+    def misidentify(self, key: Hashable, t_start_s: float, t_end_s: float, dx_m: float, dy_m: float,
+                    dh_rad: float = 0.0) -> None:
+        """Report another robot as ``key`` in every frame captured in ``[t_start_s, t_end_s)``: the one
+        ``(dx_m, dy_m)`` from it (field frame) and turned ``dh_rad``, moving with it (issue 12's identity
+        swap, at its hardest: the wrong frames agree with the robot's own odometry)."""
+        values = (t_start_s, t_end_s, dx_m, dy_m, dh_rad)
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"misidentify: values must be finite, got {values!r}")
+        if t_end_s < t_start_s:
+            raise ValueError(f"misidentify: t_end_s ({t_end_s!r}) must be >= t_start_s ({t_start_s!r})")
+        self._swaps.setdefault(key, []).append(values)
+
+    def _swapped(self, key: Hashable, t_s: float) -> tuple[float, float, float] | None:
+        for start, end, dx, dy, dh in self._swaps.get(key, ()):
+            if start <= t_s < end:
+                return dx, dy, dh
+        return None
 
     def _is_occluded(self, key: Hashable, t_s: float) -> bool:
         return any(start <= t_s < end for start, end in self._occlusions.get(key, ()))
@@ -257,13 +276,14 @@ class Camera:
             if not -math.pi < h <= math.pi:
                 h = wrap_angle(h)
             outlier = bool(uni[0] < p.outlier_probability)
-            if self._real and p.misid_probability > 0:
+            swap = self._swapped(key, t_capture_s) if self._swaps else None
+            if swap is None and self._real and p.misid_probability > 0:
                 swap = self._misidentified(key, t_capture_s)
-                if swap is not None:
-                    x, y = pose.x + swap[0] + p.sigma_m * nrm[0], pose.y + swap[1] + p.sigma_m * nrm[1]
-                    detections.append(Sighting(key, x, y, wrap_angle(h + swap[2]), True))
-                    self._outliers += 1
-                    continue
+            if swap is not None:
+                x, y = pose.x + swap[0] + p.sigma_m * nrm[0], pose.y + swap[1] + p.sigma_m * nrm[1]
+                detections.append(Sighting(key, x, y, wrap_angle(h + swap[2]), True))
+                self._outliers += 1
+                continue
             if outlier:
                 length = p.outlier_min_m + (p.outlier_max_m - p.outlier_min_m) * uni[1]
                 angle = 2.0 * math.pi * uni[2]

@@ -422,6 +422,86 @@ def realism_ablation(seed: int = 0, progress: Progress = _quiet, plant: Plant = 
     return ScenarioResult("realism-ablation", metrics, checks, extra={"table": table})
 
 
+# --- Identity swap: another robot read as this one, mid-move ---------------
+
+SWAP_RUNS = 100
+SWAP_DISTANCE_M = 0.3
+SWAP_DURATIONS_S = (0.6, 1.0)
+SWAP_AFTER_S = 1.0      # after the command: mid-move for every path of the battery's field
+SWAP_MIN_DISTANCE_M = 1.5  # start and target at least this far apart, so the swap falls mid-move
+# The moves' cruise speed: at the 2 m/s default v_max the realistic plant's motors (back-EMF, no
+# torque left at their 2 m/s no-load speed) cannot keep up with the reference, which runs 0.1 m
+# ahead and is re-planned, swap or not: that is a saturation question, not the filter's.
+SWAP_SPEED_MPS = 1.5
+
+
+def swap_run(cfg: ControllerConfig, start: Pose, target: Pose, seed: int, duration_s: float,
+             angle_rad: float, plant: Plant = REALISTIC) -> tuple[dict[str, float], Trace]:
+    """One setPosition during which, from SWAP_AFTER_S on, a robot SWAP_DISTANCE_M away (towards
+    ``angle_rad``, moving with ours) is reported as ours for ``duration_s`` and ours is not seen."""
+    sim = Lockstep(cfg, start, seed=seed, plant=plant)
+    t_cmd = 0.2
+    sim.schedule(t_cmd, SetPosition(target.x, target.y, target.h, v_max_mps=SWAP_SPEED_MPS, seq=1))
+    t_swap = t_cmd + SWAP_AFTER_S
+    sim.camera.misidentify(ROBOT_KEY, t_swap, t_swap + duration_s, SWAP_DISTANCE_M * math.cos(angle_rad),
+                           SWAP_DISTANCE_M * math.sin(angle_rad), 2.0)
+    snaps: list = []
+    trace = sim.run(t_cmd + BATTERY_TIME_BOUND_S, on_tick=snaps.append)
+    arrivals = trace.events_of("arrived")
+    arrived_s = arrivals[0].t_s - t_cmd if arrivals else math.inf
+    after = trace["t"] >= t_cmd
+    excursion = np.hypot(trace["x"][after] - trace["ref_x"][after], trace["y"][after] - trace["ref_y"][after])
+    pose = sim.body.pose
+    pos_err, head_err = pose.distance_to(target), abs(wrap_angle(target.h - pose.h))
+    ok = math.isfinite(arrived_s) and pos_err <= BATTERY_TOL_M and head_err <= BATTERY_TOL_RAD
+    stats = snaps[-1].estimator
+    return ({"success": float(ok), "max_excursion_m": float(excursion.max()), "position_error_m": pos_err,
+             "heading_error_rad": head_err, "time_to_arrive_s": arrived_s, "resets": float(stats.resets),
+             "outliers": float(stats.outliers_rejected)}, trace)
+
+
+def identity_swap(seed: int = 0, progress: Progress = _quiet, plant: Plant = REALISTIC,
+                  runs: int = SWAP_RUNS) -> ScenarioResult:
+    """A robot 0.3 m away reported as ours for 0.6 s, and for 1.0 s, mid-move (``runs`` seeds each).
+
+    Moves at 1.5 m/s (``SWAP_SPEED_MPS``).  The other robot moves with ours (its frames agree with our odometry: the hardest case for
+    a filter that re-seeds on agreeing frames) and ours is not seen meanwhile.  Success as the
+    setpoint battery's; the excursion is the ground truth's largest distance from the reference.
+    """
+    cfg = default_config()
+    rng = np.random.default_rng(seed)
+    metrics: dict[str, float] = {}
+    worst: tuple[float, Trace | None] = (-1.0, None)
+    every = []
+    for duration in SWAP_DURATIONS_S:
+        results = []
+        for i in range(runs):
+            start = _random_pose(rng, cfg)
+            target = _random_pose(rng, cfg)
+            while target.distance_to(start) < SWAP_MIN_DISTANCE_M:
+                target = _random_pose(rng, cfg)
+            result, trace = swap_run(cfg, start, target, seed * 1000 + i, duration,
+                                     float(rng.uniform(-math.pi, math.pi)), plant)
+            results.append(result)
+            if result["max_excursion_m"] > worst[0]:
+                worst = (result["max_excursion_m"], trace)
+            progress(f"swap {duration:.1f} s, run {i + 1}/{runs}: excursion {result['max_excursion_m'] * 1000:.1f} mm"
+                     f"{'' if result['success'] else '  FAILED'}")
+        key = f"{duration:.1f}".replace(".", "_")
+        metrics[f"success_rate_{key}s"] = float(np.mean([r["success"] for r in results]))
+        metrics[f"max_excursion_{key}s_m"] = max(r["max_excursion_m"] for r in results)
+        metrics[f"resets_{key}s"] = float(sum(r["resets"] for r in results))
+        every += results
+    metrics["runs"] = float(runs * len(SWAP_DURATIONS_S))
+    metrics["success_rate"] = float(np.mean([r["success"] for r in every]))
+    metrics["max_excursion_m"] = max(r["max_excursion_m"] for r in every)
+    metrics["p95_position_error_m"] = float(np.percentile([r["position_error_m"] for r in every], 95))
+    checks = [("every run arrives (5 mm / 1 deg)", metrics["success_rate"] == 1.0),
+              ("no excursion beyond 5 cm from the reference", metrics["max_excursion_m"] <= 0.05)]
+    traces = {"worst run": worst[1]} if worst[1] is not None else {}
+    return ScenarioResult("identity-swap", metrics, checks, traces, {"results": every})
+
+
 SCENARIOS: dict[str, Callable[..., ScenarioResult]] = {
     "fig2-filter": fig2_filter,
     "fig3a-setpoint": fig3a_setpoint,
@@ -431,4 +511,5 @@ SCENARIOS: dict[str, Callable[..., ScenarioResult]] = {
     "latency-ablation": latency_ablation,
     "model-mismatch": model_mismatch,
     "realism-ablation": realism_ablation,
+    "identity-swap": identity_swap,
 }

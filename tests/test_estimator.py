@@ -220,14 +220,82 @@ def test_gate_rejects_a_jump_then_recovers_from_a_kidnapping():
     assert est.pose == before and np.array_equal(est.covariance, p_before)
     assert est.stats.outliers_rejected == 1
     assert frame(0.0) is VisionOutcome.APPLIED  # the streak is broken
-    # Kidnapped to x = 0.3: N rejections, then the next rejected frame re-seeds the filter.
-    n = PARAMS.reset_after_rejections
-    assert [frame(0.3) for _ in range(n)] == [VisionOutcome.OUTLIER] * n
-    assert frame(0.3) is VisionOutcome.RESET
-    assert est.pose == Pose(0.3, 0.0, 0.0)
-    assert frame(0.3) is VisionOutcome.APPLIED
+    # Kidnapped to x = 0.3 (farther than a body radius): every frame is rejected until the frames
+    # at 0.3 (the lone jump's included: accepted frames between leave a chain alone) have agreed
+    # for reseed_after_s; the frame that completes that chain re-seeds the filter.
+    jump_s = t - 1 / 60
+    outcomes = [frame(0.3) for _ in range(120)]
+    reset = outcomes.index(VisionOutcome.RESET)
+    assert set(outcomes[:reset]) == {VisionOutcome.OUTLIER}
+    assert PARAMS.reseed_after_s <= t - (120 - reset - 1) / 60 - jump_s < PARAMS.reseed_after_s + 1.5 / 60
+    assert outcomes.count(VisionOutcome.RESET) == 1 and set(outcomes[reset + 1:]) == {VisionOutcome.APPLIED}
+    assert est.pose.x == pytest.approx(0.3)
     s = est.stats
-    assert (s.outliers_rejected, s.resets, s.frames_applied) == (1 + n, 1, 5)
+    assert (s.outliers_rejected, s.resets) == (1 + reset, 1)
+
+
+def _frames(est: PoseEstimator, poses, t0: float = 0.0, rate_hz: float = 60.0) -> list[VisionOutcome]:
+    """Each pose as a vision frame of a robot at rest, ``1 / rate_hz`` apart."""
+    out = []
+    for k, (x, y, h) in enumerate(poses):
+        t = t0 + (k + 1) / rate_hz
+        out.append(est.add_vision(t, VisionPose(t, x, y, h)))
+    return out
+
+
+def test_another_robot_read_as_this_one_never_takes_the_estimate():
+    # Issue 12's identity swap: a robot 0.3 m away reported as ours for 1.0 s, our own frames
+    # missing meanwhile. Every one of its frames is rejected, the estimate stays, our frames
+    # apply again when the swap ends.
+    rng = np.random.default_rng(1)
+    est = PoseEstimator(PARAMS, ROBOT)
+    sigma = PARAMS.vision_sigma_m
+    own = [(sigma * a, sigma * b, 0.01 * c) for a, b, c in rng.standard_normal((60, 3))]
+    assert set(_frames(est, own)[1:]) == {VisionOutcome.APPLIED}
+    before = est.pose
+    other = [(0.3 + sigma * a, -0.05 + sigma * b, 1.0 + 0.01 * c) for a, b, c in rng.standard_normal((60, 3))]
+    assert set(_frames(est, other, t0=1.0)) == {VisionOutcome.OUTLIER}
+    assert est.pose == before and est.stats.resets == 0
+    assert set(_frames(est, own, t0=2.0)) == {VisionOutcome.APPLIED}
+
+
+def test_a_consistent_run_of_frames_near_the_estimate_relocalises_it_at_once():
+    # The estimate drifted 3 cm (slip): frames agreeing with each other, within a body radius of
+    # the estimate, re-localise it at the relocalize_frames-th, on their mean.
+    est = PoseEstimator(PARAMS, ROBOT)
+    _frames(est, [(0.0, 0.0, 0.0)] * 10)
+    k = PARAMS.relocalize_frames
+    offsets = [0.03 + 0.001 * math.sin(j) for j in range(k)]
+    outcomes = _frames(est, [(x, 0.0, 0.02) for x in offsets], t0=1.0)
+    assert outcomes == [VisionOutcome.OUTLIER] * (k - 1) + [VisionOutcome.RESET]
+    assert est.pose.x == pytest.approx(sum(offsets) / k, abs=1e-9) and est.pose.h == pytest.approx(0.02)
+
+
+def test_frames_rejected_for_noise_alone_never_relocalise():
+    # A camera noisier than the filter's R (2x) rejects a few per cent of frames at rest; they
+    # chain (all near the truth) but their mean is the truth: no re-seed in a minute of frames.
+    rng = np.random.default_rng(2)
+    est = PoseEstimator(PARAMS, ROBOT)
+    noise = 2.0 * np.array([PARAMS.vision_sigma_m, PARAMS.vision_sigma_m, PARAMS.vision_sigma_rad])
+    outcomes = _frames(est, (noise * rng.standard_normal((3600, 3))).tolist())
+    assert outcomes.count(VisionOutcome.OUTLIER) > 50  # the gate does refuse some
+    assert est.stats.resets == 0
+    assert est.pose.distance_to(Pose(0.0, 0.0, 0.0)) < 0.002
+
+
+def test_random_outliers_never_chain_into_a_relocalisation():
+    # Every third frame a wild one, 5-30 cm away in a random direction: never a re-seed.
+    rng = np.random.default_rng(3)
+    est = PoseEstimator(PARAMS, ROBOT)
+    poses = []
+    for k in range(600):
+        if k % 3 == 2:
+            r, a = rng.uniform(0.05, 0.3), rng.uniform(-math.pi, math.pi)
+            poses.append((r * math.cos(a), r * math.sin(a), rng.uniform(-math.pi, math.pi)))
+        else:
+            poses.append(tuple(rng.standard_normal(3) * [PARAMS.vision_sigma_m] * 2 + [0.0]))
+    outcomes = _frames(est, poses)
+    assert outcomes.count(VisionOutcome.OUTLIER) >= 200 and est.stats.resets == 0
 
 
 @given(t_a=st.floats(0.2, 0.3), gap=st.floats(0.001, 0.1), delay=st.floats(0.005, 0.05),

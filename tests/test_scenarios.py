@@ -49,6 +49,18 @@ def test_fig3a_on_the_realistic_plant_parks_instead_of_turning_round(seed):
     assert max(abs(math.remainder(h, math.tau)) for h in run["h"][first:]) <= math.radians(10.0)
 
 
+def test_another_robot_read_as_ours_mid_move_never_takes_the_robot_off_its_path():
+    # Issue 12's identity swap on the realistic plant: a robot 0.3 m away, moving with ours, reported
+    # as ours for 0.6 s and for 1.0 s mid-move. Before, the filter re-seeded onto it after 30 frames and
+    # drove ~1.5 m off its path (24 of 100 runs failed); now its frames are never taken.
+    from racbot.sim.plant import REALISTIC
+    result = SCENARIOS["identity-swap"](seed=3, plant=REALISTIC, runs=3)
+    m = result.metrics
+    assert m["runs"] == 6 and m["success_rate"] == 1.0, result.extra["results"]
+    assert m["max_excursion_m"] < 0.08, result.extra["results"]
+    assert all(r["outliers"] >= 30 for r in result.extra["results"])  # the swapped frames were seen, and refused
+
+
 def test_fig3b_recovers_from_blocked_wheels_and_occlusion(results):
     m = results("fig3b-velocity").metrics
     assert all(math.isfinite(r) for r in m["recovery_times_s"])  # back within 1 cm of the line
