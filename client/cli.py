@@ -29,14 +29,22 @@ def _scenario(args: argparse.Namespace) -> int:
         print(f"racbot: unknown scenario {args.name!r}; known: {', '.join(SCENARIOS)}", file=sys.stderr)
         return 2
 
+    if args.rate is not None:
+        why = _rate_refusal(args.name, args.rate)
+        if why is not None:
+            print(f"racbot: scenario {args.name}: {why}", file=sys.stderr)
+            return 2
+
     def progress(message: str) -> None:
         print(f"[{args.name}] {message}", file=sys.stderr, flush=True)
 
     started = time.perf_counter()
-    progress(f"running (seed {args.seed}, plant {args.plant}) ...")
+    progress(f"running (seed {args.seed}, plant {args.plant}"
+             f"{'' if args.rate is None else f', {args.rate:g} Hz control'}) ...")
     from racbot.sim.plant import PLANTS
 
-    result = SCENARIOS[args.name](seed=args.seed, progress=progress, plant=PLANTS[args.plant])
+    rate = {} if args.rate is None else {"rate_hz": args.rate}
+    result = SCENARIOS[args.name](seed=args.seed, progress=progress, plant=PLANTS[args.plant], **rate)
     progress(f"done in {time.perf_counter() - started:.1f} s wall")
     for description, ok in result.checks:
         progress(f"{'PASS' if ok else 'FAIL'}  {description}")
@@ -47,12 +55,31 @@ def _scenario(args: argparse.Namespace) -> int:
         progress(f"figure written to {path}")
     metrics = {k: jsonable(v) for k, v in result.metrics.items()}
     if args.json:
-        print(json.dumps({"scenario": result.name, "seed": args.seed, "plant": args.plant, **metrics,
+        print(json.dumps({"scenario": result.name, "seed": args.seed, "plant": args.plant, **rate, **metrics,
                           "checks_passed": result.passed}))
     else:
         for key, value in metrics.items():
             print(f"{key:40s} {value}")
     return 0 if result.passed else 1
+
+
+def _rate_refusal(name: str, rate_hz: float) -> str | None:
+    """Why ``racbot scenario NAME --rate HZ`` cannot run, or None."""
+    from racbot.server.config import ConfigError
+    from racbot.sim.lockstep import Lockstep
+    from racbot.sim.scenarios import scenario_config
+
+    if name == "rate-sweep":
+        return "rate-sweep runs the battery at 100, 200, 500 and 1000 Hz; it takes no --rate"
+    physics = Lockstep.physics_rate_hz
+    steps = physics / rate_hz if rate_hz > 0 else 0.0
+    if not (steps >= 1 and abs(steps - round(steps)) < 1e-9):
+        return f"--rate {rate_hz:g}: the physics steps at {physics:g} Hz, so the rate must divide it (100, 200, 500, 1000 ...)"
+    try:
+        scenario_config(rate_hz)
+    except ConfigError as exc:
+        return f"--rate {rate_hz:g}: {exc}"
+    return None
 
 
 def _robot(args: argparse.Namespace) -> int:
@@ -211,6 +238,9 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--plant", choices=("ideal", "realistic"), default="ideal",
                     help="the simulated robot and camera: the controller's own model (ideal, the default), or "
                          "one with a real robot's errors, slip, delays and vision faults (realistic; sim/plant.py)")
+    sc.add_argument("--rate", type=float, metavar="HZ",
+                    help="control rate (default: the robot config's, 500 Hz); physics steps at 1 kHz, so "
+                         "1000 / HZ must be whole (100, 200, 250, 500, 1000 ...)")
     sc.add_argument("--plot", metavar="FILE.png", help="write a figure like the paper's")
     sc.add_argument("--json", action="store_true", help="print one JSON object of metrics on stdout")
     sc.set_defaults(func=_scenario)

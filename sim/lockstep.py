@@ -108,6 +108,15 @@ class Lockstep:
                               field=self.config.field, physics=self.physics, ball=self.ball, plant=self.plant)
         self.controller = Controller(self.config, initial_pose=self.initial_pose if self.known_start else None)
         self._commands: list[tuple[float, Command]] = []
+        # What crosses from one ``run`` call to the next, so a run in chunks is the run in one call:
+        # torques (and brakes) on their way to the motors, (due, left, right) or (due, None, None);
+        # the encoder samples the controller has yet to get (sampled at, counts, the tick whose torque
+        # drove the wheels then); the tick whose torque drives the wheels now (None: braked); whether
+        # the kicker was armed or the dribbler on at the last tick.
+        self._in_flight: deque[tuple[float, float, float] | tuple[float, None, None]] = deque()
+        self._samples: deque[tuple[float, tuple[int, int], float | None]] = deque()
+        self._driving: float | None = None
+        self._kicker_on = False
 
     @property
     def body(self) -> RobotBody:
@@ -138,26 +147,18 @@ class Lockstep:
         body = sim.bodies.get(ROBOT_KEY)
         truth = BodyState()  # a MuJoCo world's robot, copied out each tick
         next_progress = 0.0
-        kicker_on = False  # the kicker was armed or the dribbler on last tick
+        kicker_on = self._kicker_on
         delay = self.torque_delay_s
-        in_flight: deque[tuple[float, float, float] | tuple[float, None, None]] = deque()  # (due, left, right)
+        in_flight = self._in_flight
         encoder_delay = self.encoder_delay_s
-        # (sampled at, counts, the tick whose torque drove the wheels then), while delayed
-        samples: deque[tuple[float, tuple[int, int], float | None]] = deque()
-        driving: float | None = None  # the tick whose torque drives the wheels now (None: braked)
+        samples = self._samples
+        driving = self._driving
         start = round(sim.now_s / dt)
         end = start + int(round(duration_s * self.physics_rate_hz))
         for step in range(-(-start // spt) * spt, end, spt):  # every tick in [start, end)
             t = step * dt
             while in_flight and in_flight[0][0] <= t + 1e-12:  # delayed torques land on their own step
-                due_s, left, right = in_flight.popleft()
-                sim.advance(due_s)
-                if left is None:
-                    sim.brake(ROBOT_KEY)
-                    driving = None
-                else:
-                    sim.set_torque(ROBOT_KEY, left, right)
-                    driving = due_s - delay
+                driving = self._land(in_flight.popleft(), delay)
             sim.advance(t)
             vision = []
             for frame in sim.arrived_frames(t):
@@ -204,11 +205,24 @@ class Lockstep:
             if progress is not None and t >= next_progress:
                 progress(t)
                 next_progress = t + 1.0
+        while in_flight and in_flight[0][0] < end * dt - 1e-12:  # those due before the run ends, as in one run
+            driving = self._land(in_flight.popleft(), delay)
+        self._driving, self._kicker_on = driving, kicker_on
         sim.advance(end * dt)
         table = np.ascontiguousarray(np.frombuffer(rows, dtype=float).reshape(-1, len(_TRACE_COLUMNS)).T)
         columns = dict(zip(_TRACE_COLUMNS, table))
         vision = np.array(vision_rows) if vision_rows else np.zeros((0, 5))
         return Trace(columns, modes, vision, events)
+
+    def _land(self, torque: tuple[float, float, float] | tuple[float, None, None], delay_s: float) -> float | None:
+        """A delayed torque (or brake) reaches the motors at its due time: the tick whose torque drives now."""
+        due_s, left, right = torque
+        self.field.advance(due_s)
+        if left is None or right is None:
+            self.field.brake(ROBOT_KEY)
+            return None
+        self.field.set_torque(ROBOT_KEY, left, right)
+        return due_s - delay_s
 
 
 def _row(t: float, s: BodyState, snap: Snapshot) -> tuple[float, ...]:

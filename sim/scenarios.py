@@ -1,7 +1,7 @@
 """The paper's experiments, reproduced in lockstep and measured.
 
-Each scenario is a function ``(seed, progress) -> ScenarioResult`` registered
-in ``SCENARIOS``; ``racbot scenario NAME`` runs one.  A result carries the
+Each scenario is a function ``(seed, progress, plant, rate_hz) -> ScenarioResult``
+registered in ``SCENARIOS``; ``racbot scenario NAME`` runs one.  A result carries the
 metrics (SI units, the names of the issue's acceptance list), the traces a
 figure is drawn from and the scenario's own acceptance checks.
 
@@ -42,6 +42,13 @@ class ScenarioResult:
     @property
     def passed(self) -> bool:
         return all(ok for _, ok in self.checks)
+
+
+def scenario_config(rate_hz: float | None = None) -> ControllerConfig:
+    """The shipped robot's config, at ``rate_hz`` control ticks a second (None: its own rate)."""
+    cfg = default_config()
+    # A gain the rate cannot carry (adaptive.lambda_* at most half the rate) is a ConfigError.
+    return cfg if rate_hz is None else dataclasses.replace(cfg, control_rate_hz=float(rate_hz))
 
 
 def _quiet(_: str) -> None:
@@ -89,14 +96,15 @@ FIG2_TORQUE_NM = 0.014               # ... at a torque that stops short of the o
 FIG2_DURATION_S = 10.0
 
 
-def fig2_filter(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL) -> ScenarioResult:
+def fig2_filter(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL,
+                rate_hz: float | None = None) -> ScenarioResult:
     """Open loop, straight along +x at constant torque; the EKF fuses noisy odometry and vision.
 
     Units of the paper's σ²_vis = σ²_odo = 1: σ²_vis = 1 cm² of vision
     position noise per axis, σ²_odo = 1 cm² of wheel-travel variance per
     metre rolled (a random walk on each wheel).
     """
-    cfg = default_config()
+    cfg = scenario_config(rate_hz)
     est_params = dataclasses.replace(cfg.estimator, vision_sigma_m=FIG2_SIGMA_VIS_M,
                                      odo_wheel_var_m2pm=FIG2_ODO_VAR_M2PM)
     start = FIG2_START
@@ -140,9 +148,10 @@ FIG3A_START = Pose(-0.75, 0.55, -0.4)
 FIG3A_DRAG_N = 1.5
 
 
-def fig3a_setpoint(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL) -> ScenarioResult:
+def fig3a_setpoint(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL,
+                   rate_hz: float | None = None) -> ScenarioResult:
     """setPosition to (0, 0, 0) from about 0.93 m away, a 1.5 N cable pulling back to its anchor."""
-    cfg = default_config()
+    cfg = scenario_config(rate_hz)
     script = Script([CableDrag(FIG3A_DRAG_N, anchor_x_m=-3.0, anchor_y_m=2.0)])
     sim = Lockstep(cfg, FIG3A_START, script=script, seed=seed, plant=plant)
     t_cmd = 0.2
@@ -175,9 +184,10 @@ FIG3B_BLOCKS = ((3.0, 3.8), (7.0, 7.8))
 FIG3B_OCCLUSION = (5.0, 6.0)
 
 
-def fig3b_velocity(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL) -> ScenarioResult:
+def fig3b_velocity(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL,
+                   rate_hz: float | None = None) -> ScenarioResult:
     """setVelocity 0.3 m/s at angle 0; the left wheel held twice; the marker hidden for 1 s."""
-    cfg = default_config()
+    cfg = scenario_config(rate_hz)
     script = Script([BlockedWheel("left", a, b) for a, b in FIG3B_BLOCKS])
     sim = Lockstep(cfg, FIG3B_START, script=script, seed=seed, plant=plant)
     sim.camera.occlude(ROBOT_KEY, *FIG3B_OCCLUSION)
@@ -217,9 +227,10 @@ FIG3C_COMMANDS = ((0.2, 0.0), (2.5, 1.3), (4.5, 1.3))
 FIG3C_HALT_S = 6.5
 
 
-def fig3c_sequence(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL) -> ScenarioResult:
+def fig3c_sequence(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL,
+                   rate_hz: float | None = None) -> ScenarioResult:
     """setVelocity 0.3 m/s at 0 rad, then twice at 1.3 rad, then halt."""
-    cfg = default_config()
+    cfg = scenario_config(rate_hz)
     sim = Lockstep(cfg, FIG3C_START, seed=seed, plant=plant)
     for i, (t_s, angle) in enumerate(FIG3C_COMMANDS):
         sim.schedule(t_s, SetVelocity(0.3, angle, seq=i + 1))
@@ -296,13 +307,13 @@ def battery_run(cfg: ControllerConfig, start: Pose, target: Pose, seed: int,
 
 
 def setpoint_battery(seed: int = 0, progress: Progress = _quiet, runs: int = BATTERY_RUNS,
-                     plant: Plant = IDEAL) -> ScenarioResult:
+                     plant: Plant = IDEAL, rate_hz: float | None = None) -> ScenarioResult:
     """``runs`` seeded random start and target poses across the field, each with a random heading.
 
     Success: the robot reports arrival and, after holding for 0.5 s, its true
     pose is within 5 mm and 1° of the target, all within 12 s of the command.
     """
-    cfg = default_config()
+    cfg = scenario_config(rate_hz)
     rng = np.random.default_rng(seed)
     results, pairs = [], []
     for i in range(runs):
@@ -339,9 +350,10 @@ def _square_drive(sim: Lockstep, speed: float = 1.0, leg_s: float = 1.5) -> floa
     return t + 1.0
 
 
-def latency_ablation(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL) -> ScenarioResult:
+def latency_ablation(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL,
+                     rate_hz: float | None = None) -> ScenarioResult:
     """The same 1 m/s square drive with vision-latency compensation on, then off."""
-    cfg = default_config()
+    cfg = scenario_config(rate_hz)
     traces, rmse = {}, {}
     for label, on in (("with", True), ("without", False)):
         run_cfg = cfg.replace(estimator={"latency_compensation": on})
@@ -364,9 +376,10 @@ MISMATCH = {"mass_kg": 1.4, "inertia_kgm2": 0.6, "viscous_linear_nspm": 1.4,
             "viscous_angular_nmsprad": 1.4, "coulomb_force_n": 1.4, "coulomb_moment_nm": 0.6}
 
 
-def model_mismatch(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL) -> ScenarioResult:
+def model_mismatch(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL,
+                   rate_hz: float | None = None) -> ScenarioResult:
     """True mass, inertia and friction ±40 % off the controller's model; MRAC on vs off."""
-    cfg = default_config()
+    cfg = scenario_config(rate_hz)
     true_robot = dataclasses.replace(cfg.robot, **{k: getattr(cfg.robot, k) * f for k, f in MISMATCH.items()})
     traces, rmse = {}, {}
     for label, on in (("adaptive", True), ("fixed", False)):
@@ -390,7 +403,7 @@ ABLATION_RUNS = 20
 
 
 def realism_ablation(seed: int = 0, progress: Progress = _quiet, plant: Plant = REALISTIC,
-                     runs: int = ABLATION_RUNS) -> ScenarioResult:
+                     runs: int = ABLATION_RUNS, rate_hz: float | None = None) -> ScenarioResult:
     """The setpoint battery on the ideal plant, each realistic factor alone, and all of them together.
 
     The same ``runs`` random start and target poses for every plant (the ideal
@@ -398,7 +411,7 @@ def realism_ablation(seed: int = 0, progress: Progress = _quiet, plant: Plant = 
     Per plant: the success rate at 5 mm / 1° and the p95 position and
     heading errors, in ground truth.
     """
-    cfg = default_config()
+    cfg = scenario_config(rate_hz)
     plant = REALISTIC if plant is IDEAL else plant
     rng = np.random.default_rng(seed)
     poses = [(_random_pose(rng, cfg), _random_pose(rng, cfg)) for _ in range(runs)]
@@ -461,14 +474,14 @@ def swap_run(cfg: ControllerConfig, start: Pose, target: Pose, seed: int, durati
 
 
 def identity_swap(seed: int = 0, progress: Progress = _quiet, plant: Plant = REALISTIC,
-                  runs: int = SWAP_RUNS) -> ScenarioResult:
+                  runs: int = SWAP_RUNS, rate_hz: float | None = None) -> ScenarioResult:
     """A robot 0.3 m away reported as ours for 0.6 s, and for 1.0 s, mid-move (``runs`` seeds each).
 
     Moves at 1.5 m/s (``SWAP_SPEED_MPS``).  The other robot moves with ours (its frames agree with our odometry: the hardest case for
     a filter that re-seeds on agreeing frames) and ours is not seen meanwhile.  Success as the
     setpoint battery's; the excursion is the ground truth's largest distance from the reference.
     """
-    cfg = default_config()
+    cfg = scenario_config(rate_hz)
     rng = np.random.default_rng(seed)
     metrics: dict[str, float] = {}
     worst: tuple[float, Trace | None] = (-1.0, None)
@@ -502,6 +515,38 @@ def identity_swap(seed: int = 0, progress: Progress = _quiet, plant: Plant = REA
     return ScenarioResult("identity-swap", metrics, checks, traces, {"results": every})
 
 
+# --- The battery at every control rate a team runs ---------------------------
+
+RATE_SWEEP_RATES_HZ = (100.0, 200.0, 500.0, 1000.0)
+RATE_SWEEP_RUNS = 50
+
+
+def rate_sweep(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL,
+               runs: int = RATE_SWEEP_RUNS, rate_hz: float | None = None) -> ScenarioResult:
+    """The setpoint battery (``runs`` poses, the same at every rate) at 100, 200, 500 and 1000 Hz control.
+
+    Physics at 1 kHz throughout; the gains are the shipped ones at every rate.
+    ``rate_hz`` is refused: the sweep runs every rate.
+    """
+    if rate_hz is not None:
+        raise ValueError("rate-sweep runs the battery at every rate; it takes no rate")
+    metrics: dict[str, float] = {"runs": float(runs)}
+    table: dict[str, dict[str, float]] = {}
+    for rate in RATE_SWEEP_RATES_HZ:
+        result = setpoint_battery(seed=seed, runs=runs, plant=plant, rate_hz=rate,
+                                  progress=lambda m, r=rate: progress(f"{r:g} Hz: {m}"))
+        key = f"{rate:g}hz"
+        row = {k: float(result.metrics[k]) for k in ("success_rate", "p95_position_error_m", "p95_heading_error_rad",
+                                                     "p95_time_to_arrive_s")}
+        table[key] = row
+        metrics.update({f"{k}_{key}": v for k, v in row.items()})
+        progress(f"{rate:6g} Hz  success {row['success_rate'] * 100:5.1f} %  p95 {row['p95_position_error_m'] * 1000:.2f} mm"
+                 f"  {math.degrees(row['p95_heading_error_rad']):.2f} deg")
+    checks = [(f"every run arrives at {rate:g} Hz", table[f"{rate:g}hz"]["success_rate"] == 1.0)
+              for rate in RATE_SWEEP_RATES_HZ]
+    return ScenarioResult("rate-sweep", metrics, checks, extra={"table": table})
+
+
 SCENARIOS: dict[str, Callable[..., ScenarioResult]] = {
     "fig2-filter": fig2_filter,
     "fig3a-setpoint": fig3a_setpoint,
@@ -512,4 +557,5 @@ SCENARIOS: dict[str, Callable[..., ScenarioResult]] = {
     "model-mismatch": model_mismatch,
     "realism-ablation": realism_ablation,
     "identity-swap": identity_swap,
+    "rate-sweep": rate_sweep,
 }

@@ -150,3 +150,27 @@ def test_a_robot_crossing_four_cameras_quadrants_fuses_every_camera_and_arrives(
     # More frames applied than the 360 capture instants (one camera, less its 1 % of drops, applies fewer):
     # crossing the overlaps it was seen twice or four times a capture, and none counted out of order.
     assert gating.frames_applied > 60 * 6.0 and gating.out_of_order == 0, gating
+
+
+@pytest.mark.parametrize("chunk_s", [0.25, 0.011])
+def test_a_run_in_chunks_is_the_run_in_one_call(chunk_s):
+    # The battery steps its runs 0.25 s at a time to stop early: with torque and encoder delays
+    # (the realistic plant's) the torques in flight and the samples not yet delivered must carry
+    # over from one call to the next, or each chunk drops them (seed 90 of the battery arrived
+    # 0.9 s apart, run in chunks and in one call). Chunk boundaries between ticks too.
+    from racbot.sim.plant import REALISTIC
+
+    def sim():
+        s = Lockstep(default_config(), Pose(-1.0, 0.5, 0.3), seed=4, plant=REALISTIC)
+        s.schedule(0.2, SetPosition(1.0, -0.5, 2.0, seq=1))
+        return s
+
+    whole, parts = sim(), sim()
+    one = whole.run(2.2)
+    pieces = []
+    while parts.now_s < 2.2 - 1e-9:
+        pieces.append(parts.run(min(chunk_s, 2.2 - parts.now_s)))
+    assert whole.body.pose == parts.body.pose
+    for column in ("t", "x", "y", "h", "tau_l", "tau_r", "est_x"):
+        np.testing.assert_array_equal(one[column], np.concatenate([p[column] for p in pieces]))
+    assert [(e.t_s, e.kind) for e in one.events] == [(e.t_s, e.kind) for p in pieces for e in p.events]

@@ -120,3 +120,18 @@ def test_cli_json_and_plot(tmp_path):
 def test_cli_refuses_an_unknown_scenario():
     out = _racbot("scenario", "fig9-nonsense")
     assert out.returncode == 2 and "unknown scenario" in out.stderr
+
+
+def test_cli_runs_a_scenario_at_the_rate_asked_for_and_refuses_one_it_cannot_step():
+    out = _racbot("scenario", "fig3a-setpoint", "--rate", "200", "--json")
+    assert out.returncode == 0, out.stderr
+    metrics = json.loads(out.stdout)
+    assert metrics["rate_hz"] == 200.0 and metrics["final_position_error_m"] <= 0.005
+    assert "200 Hz control" in out.stderr
+    default = json.loads(_racbot("scenario", "fig3a-setpoint", "--json").stdout)
+    assert "rate_hz" not in default and default["settle_time_s"] != metrics["settle_time_s"]
+    for rate, why in (("300", "must divide it"), ("0", "must divide it"), ("20", "adaptive.lambda")):
+        refused = _racbot("scenario", "fig3a-setpoint", "--rate", rate)
+        assert refused.returncode == 2 and why in refused.stderr and "Traceback" not in refused.stderr, refused.stderr
+    refused = _racbot("scenario", "rate-sweep", "--rate", "100")
+    assert refused.returncode == 2 and "takes no --rate" in refused.stderr
