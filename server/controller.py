@@ -746,9 +746,7 @@ class Controller:
             if mode is _POSITION:
                 # From the measured speeds, but within the limits: a robot spun or shoved past them is
                 # braked back to them at once, not planned along its excess (the output keeps the limits).
-                v_cap, w_cap = self.limiter.v_limit, self.limiter.w_limit
-                v0 = v_cap if v_meas > v_cap else (-v_cap if v_meas < -v_cap else v_meas)
-                w0 = w_cap if w_meas > w_cap else (-w_cap if w_meas < -w_cap else w_meas)
+                v0, w0 = self._within_limits(v_meas, w_meas)
                 self.planner.replan(now_s, pose, v0, w0)
                 self.limiter.reset(v0, w0)
                 self._path_end_s = None
@@ -835,9 +833,7 @@ class Controller:
                 break
         else:
             return False
-        v_cap, w_cap = self.limiter.v_limit, self.limiter.w_limit
-        v0 = v_cap if v_meas > v_cap else (-v_cap if v_meas < -v_cap else v_meas)
-        w0 = w_cap if w_meas > w_cap else (-w_cap if w_meas < -w_cap else w_meas)
+        v0, w0 = self._within_limits(v_meas, w_meas)
         if not self.planner.approach(now_s, pose, Pose(x, y, target.h), v0, w0):
             return False
         self._approaches += 1
@@ -846,6 +842,12 @@ class Controller:
         self._settled_since_s = None
         self.terminal.reset()
         return True
+
+    def _within_limits(self, v: float, w: float) -> tuple[float, float]:
+        """Measured speeds clamped to the active limits: where a re-plan starts braking from."""
+        v_cap, w_cap = self.limiter.v_limit, self.limiter.w_limit
+        return (v_cap if v > v_cap else (-v_cap if v < -v_cap else v),
+                w_cap if w > w_cap else (-w_cap if w < -w_cap else w))
 
     def _lagging(self, now_s: float, mode: Mode, pose: Pose, ref: Reference) -> bool:
         """Whether the reference has run too far from the estimate to be followed."""

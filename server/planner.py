@@ -421,13 +421,16 @@ class Planner:
             return False
         _check_finite(now_s, v_mps, w_radps)
         now_s, start = float(now_s), _pose(start)
-        brake = []
-        if abs(v_mps) > REST_EPS or abs(w_radps) > REST_EPS:
-            p = _Pieces(now_s, start.x, start.y, start.h, float(v_mps), float(w_radps))
-            p.brake(self.limits)
-            brake.append(p)
-        self._plan(now_s, start, brake, self._cmd)
+        self._plan(now_s, start, self._robot_brake(now_s, start, v_mps, w_radps), self._cmd)
         return True
+
+    def _robot_brake(self, now_s: float, start: Pose, v_mps: float, w_radps: float) -> list[_Pieces]:
+        """The brake of a robot at ``start`` moving at ``(v_mps, w_radps)`` (none at rest), as a plan's head."""
+        if abs(v_mps) <= REST_EPS and abs(w_radps) <= REST_EPS:
+            return []
+        p = _Pieces(now_s, start.x, start.y, start.h, float(v_mps), float(w_radps))
+        p.brake(self.limits)
+        return [p]
 
     def approach(self, now_s: float, start: Pose, via: Pose, v_mps: float = 0.0, w_radps: float = 0.0) -> bool:
         """Plan the running set_position again through ``via``: a manoeuvre, as a driver parks.
@@ -444,22 +447,16 @@ class Planner:
             return False
         _check_finite(now_s, v_mps, w_radps)
         now_s, start, via = float(now_s), _pose(start), _pose(via)
-        brake = []
-        if abs(v_mps) > REST_EPS or abs(w_radps) > REST_EPS:
-            p = _Pieces(now_s, start.x, start.y, start.h, float(v_mps), float(w_radps))
-            p.brake(self.limits)
-            brake.append(p)
-        target_x, target_y, th, v_cap = self._cmd
-        t0, origin = (brake[0].end_s, Pose(*brake[0].end[:3])) if brake else (now_s, start)
-        first, mid = _fastest(t0, origin, (via.x, via.y, via.h, v_cap), self.limits)
+        brake = self._robot_brake(now_s, start, v_mps, w_radps)
+        t0, origin = _after(now_s, start, brake)
+        first, mid = _fastest(t0, origin, (via.x, via.y, via.h, self._cmd[3]), self.limits)
         second, final = _fastest(max(s.end_s for s in first), mid, self._cmd, self.limits)
         self._set_plan("position", brake + first + second, final, final, self._cmd)
         return True
 
     def _plan(self, now_s: float, start: Pose, brake: list[_Pieces], cmd: tuple) -> None:
         """The fastest candidate path to ``cmd`` from ``start``, or from where ``brake`` ends."""
-        t0, origin = (brake[0].end_s, Pose(*brake[0].end[:3])) if brake else (now_s, start)
-        segs, final = _fastest(t0, origin, cmd, self.limits)
+        segs, final = _fastest(*_after(now_s, start, brake), cmd, self.limits)
         self._set_plan("position", brake + segs, final, final, cmd)
 
     def limit_lead(self, robot: Pose, lead_max_m: float) -> None:
@@ -500,6 +497,11 @@ def _check_finite(*values: float) -> None:
 def _pose(pose: Pose) -> Pose:
     _check_finite(*pose)
     return Pose(float(pose.x), float(pose.y), wrap_angle(float(pose.h)))
+
+
+def _after(now_s: float, start: Pose, brake: list[_Pieces]) -> tuple[float, Pose]:
+    """Where and when a plan starts: at ``start`` now, or where ``brake`` (if any) ends."""
+    return (brake[0].end_s, Pose(*brake[0].end[:3])) if brake else (now_s, start)
 
 
 def _fastest(t0: float, start: Pose, cmd: tuple, lim: Limits) -> tuple[list, Pose]:
