@@ -24,9 +24,11 @@ Prediction (errata eqs. 14-21)::
     plus a per-wheel random walk of variance ``odo_wheel_var_m2pm`` a metre
     rolled: Var Δd += (v_l + v_r)/4, Var Δh += (v_l + v_r)/b²
 
-Update (eqs. 22-23): filterpy's ``ExtendedKalmanFilter.update`` with
-``z = (x, y, h)``, ``H = I``, the heading residual wrapped and
-``R = diag(σ_m², σ_m², σ_rad²)`` (Joseph form).  A new frame is gated on its
+Update (eqs. 22-23): the EKF update of filterpy's ``ExtendedKalmanFilter.update``
+with ``z = (x, y, h)``, ``H = I``, the heading residual wrapped and
+``R = diag(σ_m², σ_m², σ_rad²)`` (Joseph form), written out in plain floats for
+H = I (``_vision_update``: S = P + R, K = P S⁻¹, x += K ν,
+P = (I − K) P (I − K)ᵀ + K R Kᵀ; the tests check it against filterpy's).  A new frame is gated on its
 innovation: ``d² = νᵀ (P + R)⁻¹ ν > gate_chi2`` rejects it and leaves the state
 untouched.  Rejected frames that agree with each other (a chain: each the pose
 the previous one implies after the same odometry) re-localise the filter: a
@@ -161,22 +163,69 @@ def _odometry_step(s: _State, dd: float, dh: float, md: float, mh: float) -> _St
     )
 
 
-def _residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
-    """Innovation z − h(x) with its heading wrapped to (-π, π]."""
-    nu = z - hx
-    nu[StateIndex.H, 0] = wrap_angle(float(nu[StateIndex.H, 0]))
-    return nu
+def _vision_update(s: _State, zx: float, zy: float, zh: float, r: tuple[float, float, float]
+                   ) -> tuple[_State, float, tuple[float, ...]]:
+    """The EKF update by a full-pose measurement z (H = I, R = diag(r)), in plain floats.
 
-
-_H_VISION = np.eye(3)  # vision observes the whole pose: h(x) = x, H = I
-
-
-def _vision_jacobian(x: np.ndarray) -> np.ndarray:
-    return _H_VISION
-
-
-def _vision_hx(x: np.ndarray) -> np.ndarray:
-    return x
+    Returns the posterior, the innovation's d² = νᵀ S⁻¹ ν and S⁻¹ (six entries,
+    upper triangle row by row).  The heading residual is wrapped to (-π, π].
+    """
+    x, y, h, pxx, pxy, pxh, pyy, pyh, phh = s
+    # S = P + R and its inverse by cofactors (symmetric).
+    s00, s11, s22 = pxx + r[0], pyy + r[1], phh + r[2]
+    c00 = s11 * s22 - pyh * pyh
+    c01 = pxh * pyh - pxy * s22
+    c02 = pxy * pyh - pxh * s11
+    c11 = s00 * s22 - pxh * pxh
+    c12 = pxy * pxh - s00 * pyh
+    c22 = s00 * s11 - pxy * pxy
+    inv = 1.0 / (s00 * c00 + pxy * c01 + pxh * c02)
+    i00, i01, i02, i11, i12, i22 = c00 * inv, c01 * inv, c02 * inv, c11 * inv, c12 * inv, c22 * inv
+    nx, ny = zx - x, zy - y
+    nh = zh - h
+    if not -math.pi < nh <= math.pi:
+        nh = wrap_angle(nh)
+    # S⁻¹ν, then d² and K = P S⁻¹ (rows).
+    ux = i00 * nx + i01 * ny + i02 * nh
+    uy = i01 * nx + i11 * ny + i12 * nh
+    uh = i02 * nx + i12 * ny + i22 * nh
+    d2 = nx * ux + ny * uy + nh * uh
+    k00 = pxx * i00 + pxy * i01 + pxh * i02
+    k01 = pxx * i01 + pxy * i11 + pxh * i12
+    k02 = pxx * i02 + pxy * i12 + pxh * i22
+    k10 = pxy * i00 + pyy * i01 + pyh * i02
+    k11 = pxy * i01 + pyy * i11 + pyh * i12
+    k12 = pxy * i02 + pyy * i12 + pyh * i22
+    k20 = pxh * i00 + pyh * i01 + phh * i02
+    k21 = pxh * i01 + pyh * i11 + phh * i12
+    k22 = pxh * i02 + pyh * i12 + phh * i22
+    # Joseph form: A = I − K, P' = A P Aᵀ + K R Kᵀ.
+    a00, a01, a02 = 1.0 - k00, -k01, -k02
+    a10, a11, a12 = -k10, 1.0 - k11, -k12
+    a20, a21, a22 = -k20, -k21, 1.0 - k22
+    b00 = a00 * pxx + a01 * pxy + a02 * pxh  # B = A P
+    b01 = a00 * pxy + a01 * pyy + a02 * pyh
+    b02 = a00 * pxh + a01 * pyh + a02 * phh
+    b10 = a10 * pxx + a11 * pxy + a12 * pxh
+    b11 = a10 * pxy + a11 * pyy + a12 * pyh
+    b12 = a10 * pxh + a11 * pyh + a12 * phh
+    b20 = a20 * pxx + a21 * pxy + a22 * pxh
+    b21 = a20 * pxy + a21 * pyy + a22 * pyh
+    b22 = a20 * pxh + a21 * pyh + a22 * phh
+    r0, r1, r2 = r
+    h_new = h + k20 * nx + k21 * ny + k22 * nh
+    post = (
+        x + k00 * nx + k01 * ny + k02 * nh,
+        y + k10 * nx + k11 * ny + k12 * nh,
+        h_new if -math.pi < h_new <= math.pi else wrap_angle(h_new),
+        b00 * a00 + b01 * a01 + b02 * a02 + k00 * k00 * r0 + k01 * k01 * r1 + k02 * k02 * r2,
+        b00 * a10 + b01 * a11 + b02 * a12 + k00 * k10 * r0 + k01 * k11 * r1 + k02 * k12 * r2,
+        b00 * a20 + b01 * a21 + b02 * a22 + k00 * k20 * r0 + k01 * k21 * r1 + k02 * k22 * r2,
+        b10 * a10 + b11 * a11 + b12 * a12 + k10 * k10 * r0 + k11 * k11 * r1 + k12 * k12 * r2,
+        b10 * a20 + b11 * a21 + b12 * a22 + k10 * k20 * r0 + k11 * k21 * r1 + k12 * k22 * r2,
+        b20 * a20 + b21 * a21 + b22 * a22 + k20 * k20 * r0 + k21 * k21 * r1 + k22 * k22 * r2,
+    )
+    return post, d2, (i00, i01, i02, i11, i12, i22)
 
 
 class PoseEstimator:
@@ -189,12 +238,7 @@ class PoseEstimator:
         self._noise = (params.odo_k_d, params.odo_floor_m, params.odo_k_h,
                        params.odo_k_dh_radpm, params.odo_floor_rad,
                        params.odo_wheel_var_m2pm, robot.wheel_base_m, robot.wheel_base_m ** 2)
-        self._R = np.diag([params.vision_sigma_m ** 2, params.vision_sigma_m ** 2, params.vision_sigma_rad ** 2])
-        # Imported here, not at the top: filterpy loads scipy.stats (~1 s), and every
-        # `racbot` command imports this module while only a running filter needs it.
-        from filterpy.kalman import ExtendedKalmanFilter
-
-        self._ekf = ExtendedKalmanFilter(dim_x=3, dim_z=3)
+        self._R = (params.vision_sigma_m ** 2, params.vision_sigma_m ** 2, params.vision_sigma_rad ** 2)
         self._history: deque[_Tick] = deque()
         self._last_tick_s = now_s
         self._initialized = False
@@ -204,7 +248,7 @@ class PoseEstimator:
         # innovations (dx, dy, dh) of the chain's newest frames).
         self._chain: tuple[float, float, tuple[float, float, float], deque] | None = None
         self._rejected_prior = (0.0, 0.0, 0.0)  # the pose the last frame the gate refused was tested against
-        self._rejected_si = np.eye(3)            # ... and its innovation's S⁻¹
+        self._rejected_si = (1.0, 0.0, 0.0, 1.0, 0.0, 1.0)  # ... and its innovation's S⁻¹ (upper triangle)
         self._applied = self._outliers = self._too_late = self._out_of_order = self._resets = 0
         self._newest_capture_s: float | None = None
         self._stats: EstimatorStats | None = None
@@ -343,7 +387,7 @@ class PoseEstimator:
 
     def _frame_state(self, frame: _Frame) -> _State:
         r = self._R
-        return (frame[1], frame[2], frame[3], r[0, 0], 0.0, 0.0, r[1, 1], 0.0, r[2, 2])
+        return (frame[1], frame[2], frame[3], r[0], 0.0, 0.0, r[1], 0.0, r[2])
 
     def _accept(self, t_c: float) -> None:
         self._applied += 1
@@ -392,7 +436,7 @@ class PoseEstimator:
             mean = self._mean_innovation(innovations, p.relocalize_frames)
             if mean[0] ** 2 + mean[1] ** 2 <= p.relocalize_near_m ** 2 and self._fails_gate(mean):
                 r = self._R
-                return (px + mean[0], py + mean[1], wrap_angle(ph + mean[2]), r[0, 0], 0.0, 0.0, r[1, 1], 0.0, r[2, 2])
+                return (px + mean[0], py + mean[1], wrap_angle(ph + mean[2]), r[0], 0.0, 0.0, r[1], 0.0, r[2])
         if n >= p.reset_after_rejections and chain[1] - chain[0] >= p.reseed_after_s \
                 and self._fails_gate(self._mean_innovation(innovations, n)):
             return self._frame_state(frame)
@@ -407,8 +451,10 @@ class PoseEstimator:
 
     def _fails_gate(self, nu: tuple[float, float, float]) -> bool:
         """Whether an innovation ν fails the gate of the last frame refused: νᵀ S⁻¹ ν > gate_chi2."""
-        v = np.array(nu)
-        return float(v @ self._rejected_si @ v) > self._p.gate_chi2
+        i00, i01, i02, i11, i12, i22 = self._rejected_si
+        x, y, h = nu
+        d2 = (i00 * x * x + i11 * y * y + i22 * h * h + 2.0 * (i01 * x * y + i02 * x * h + i12 * y * h))
+        return d2 > self._p.gate_chi2
 
     def _seed(self, t_s: float, state: _State) -> None:
         """Start the filter at ``state`` at time ``t_s``; carry it through the recorded later ticks."""
@@ -466,19 +512,10 @@ class PoseEstimator:
         return _odometry_step(s, dd, dh, *_travel_noise(dd, dh, self._noise))
 
     def _fuse(self, s: _State, frame: _Frame, gate: bool) -> _State | None:
-        """The filterpy vision update; with ``gate``, None if d² = νᵀ S⁻¹ ν exceeds gate_chi2."""
-        ekf = self._ekf
-        ekf.x = np.array([[s[0]], [s[1]], [s[2]]])
-        ekf.P = np.array([[s[3], s[4], s[5]], [s[4], s[6], s[7]], [s[5], s[7], s[8]]])
-        z = np.array([[frame[1]], [frame[2]], [frame[3]]])
-        ekf.update(z, _vision_jacobian, _vision_hx, R=self._R, residual=_residual)
-        if gate:
-            # ekf.y and ekf.SI are the innovation and S⁻¹ = (H P Hᵀ + R)⁻¹ of the prior.
-            d2 = float((ekf.y.T @ ekf.SI @ ekf.y).item())
-            if d2 > self._p.gate_chi2:
-                self._rejected_prior = (s[0], s[1], s[2])
-                self._rejected_si = ekf.SI.copy()
-                return None
-        x, y, h = ekf.x.ravel().tolist()
-        pxx, pxy, pxh, _, pyy, pyh, _, _, phh = ekf.P.ravel().tolist()
-        return (x, y, wrap_angle(h), pxx, pxy, pxh, pyy, pyh, phh)
+        """The vision update; with ``gate``, None if d² = νᵀ S⁻¹ ν exceeds gate_chi2."""
+        post, d2, si = _vision_update(s, frame[1], frame[2], frame[3], self._R)
+        if gate and d2 > self._p.gate_chi2:
+            self._rejected_prior = (s[0], s[1], s[2])
+            self._rejected_si = si
+            return None
+        return post

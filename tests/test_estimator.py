@@ -443,3 +443,37 @@ def test_stats_are_a_frozen_snapshot():
     assert s == EstimatorStats(0, 0, 0, 0, 0, None)
     with pytest.raises(AttributeError):
         s.resets = 3  # type: ignore[misc]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-4, 4), st.floats(-3, 3), st.floats(-math.pi, math.pi),
+       st.lists(st.floats(-1, 1), min_size=6, max_size=6), st.floats(1e-4, 1e-1), st.floats(1e-4, 1e-1),
+       st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-3.0, 3.0))
+def test_the_vision_update_is_filterpys_ekf_update(x, y, h, a, var_m, var_rad, dx, dy, dh):
+    """The plain-float update (H = I, Joseph form) gives filterpy's ExtendedKalmanFilter.update."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    from racbot.server.estimator import _vision_update
+
+    # A covariance that is symmetric positive definite: L Lᵀ plus a floor.
+    low = np.array([[a[0], 0, 0], [a[1], a[2], 0], [a[3], a[4], a[5]]]) * 0.05
+    P = low @ low.T + np.diag([var_m, var_m, var_rad])
+    r = (1e-6, 2e-6, 1e-4)
+    z = (x + dx, y + dy, wrap_angle(h + dh))
+    ekf = ExtendedKalmanFilter(dim_x=3, dim_z=3)
+    ekf.x, ekf.P = np.array([[x], [y], [h]]), P.copy()
+
+    def residual(zz, hx):
+        nu = zz - hx
+        nu[2, 0] = wrap_angle(float(nu[2, 0]))
+        return nu
+    ekf.update(np.array(z).reshape(3, 1), lambda _: np.eye(3), lambda xx: xx, R=np.diag(r), residual=residual)
+    state = (x, y, h, P[0, 0], P[0, 1], P[0, 2], P[1, 1], P[1, 2], P[2, 2])
+    post, d2, si = _vision_update(state, *z, r)
+    assert post[:2] == pytest.approx(ekf.x[:2, 0].tolist(), abs=1e-9)
+    assert wrap_angle(post[2] - float(ekf.x[2, 0])) == pytest.approx(0.0, abs=1e-9)
+    P1 = ekf.P
+    assert post[3:] == pytest.approx([P1[0, 0], P1[0, 1], P1[0, 2], P1[1, 1], P1[1, 2], P1[2, 2]], rel=1e-7, abs=1e-13)
+    assert d2 == pytest.approx(float((ekf.y.T @ ekf.SI @ ekf.y).item()), rel=1e-7, abs=1e-9)
+    assert si == pytest.approx([ekf.SI[0, 0], ekf.SI[0, 1], ekf.SI[0, 2], ekf.SI[1, 1], ekf.SI[1, 2], ekf.SI[2, 2]],
+                               rel=1e-7)
