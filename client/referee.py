@@ -24,7 +24,7 @@ import sys
 import threading
 import time
 import traceback
-from typing import Callable
+from typing import Any, Callable
 
 import zenoh
 
@@ -49,6 +49,63 @@ def game_state(game: Game, wall_offset_s: float) -> wire.GameState:
                           game.time_left, game.blue_on_positive_half, game.placement, game.next_command)
 
 
+class Placer:
+    """The referee's hands for a kickoff: the robots sent to their places, and whether all are there.
+
+    It works through the client library's surface only (``field.robots()``,
+    ``field.robot(team, id).state`` and ``.send_position``), so the same
+    code places the robots on a network (:class:`RefereeNode`) and in a
+    lockstep match (``racbot.client.match``).
+    """
+
+    def __init__(self, field: Any, game: Game, lock: threading.Lock | None = None) -> None:
+        self.field, self.game = field, game
+        self._lock = lock or threading.Lock()  # the game's, when another thread changes it
+        self.places: dict[RobotRef, tuple[float, float, float]] = {}
+        self._counter: int | None = None  # the game's counter of the command they were placed for
+
+    def in_place(self) -> bool:
+        places = self.places
+        return bool(places) and all(self._placed(ref, x, y) for ref, (x, y, _h) in places.items())
+
+    def _placed(self, ref: RobotRef, x: float, y: float) -> bool:
+        st = self.field.robot(ref.team, ref.id).state
+        return st is not None and math.hypot(st.pose[0] - x, st.pose[1] - y) <= PLACED_M and abs(st.vel[0]) <= PLACED_MPS
+
+    def kickoff(self, kicking: str, stop: threading.Event | None = None) -> None:
+        with self._lock:
+            counter = self.game.counter
+        robots = self.field.robots(timeout=0.5)
+        places = kickoff_places(self.game.field, robots, kicking, self.game.blue_on_positive_half)
+        self.places, self._counter = places, counter
+        for ref, (x, y, h) in places.items():  # not waiting for each answer: the states say when all are there
+            if stop is not None and stop.is_set():
+                return
+            self.field.robot(ref.team, ref.id).send_position(x, y, h)
+
+    def place_again(self, stop: threading.Event | None = None) -> None:
+        """While a kickoff is prepared, send again each robot neither in place nor on its way there.
+
+        A send can be lost (the network drops under congestion), a robot can
+        start late or miss the liveliness query, and a strategy can override
+        the placement: the kickoff then waits for them all the same.
+        """
+        with self._lock:
+            command, counter = self.game.command, self.game.counter
+        if not command.startswith("PREPARE_KICKOFF") or (stop is not None and stop.is_set()):
+            return
+        if counter != self._counter or not self.places:  # not placed for this command yet, or no robot seen
+            self.kickoff(command.removeprefix("PREPARE_KICKOFF_").lower(), stop)
+            return
+        for ref, (x, y, h) in self.places.items():
+            robot = self.field.robot(ref.team, ref.id)
+            st = robot.state
+            on_its_way = (st is not None and st.target is not None
+                          and math.hypot(st.target[0] - x, st.target[1] - y) < 1e-3)
+            if not on_its_way and not self._placed(ref, x, y):
+                robot.send_position(x, y, h)
+
+
 class RefereeNode:
     """A :class:`Game` on a field's network; :meth:`run` until ``stop`` is set."""
 
@@ -63,8 +120,7 @@ class RefereeNode:
         self._pub_lock = threading.Lock()
         self.stop = threading.Event()
         self._ball: tuple[float, float, float] | None = None  # (x, y, seen at) of the best ball
-        self._places: dict[RobotRef, tuple[float, float, float]] = {}
-        self._places_counter: int | None = None  # the game's counter of the command they were placed for
+        self.placer = Placer(self.field, game, self._lock)
         self._actions: queue.SimpleQueue[Action | None] = queue.SimpleQueue()
         self.bad_messages = 0
         session = self.field.session
@@ -122,19 +178,11 @@ class RefereeNode:
         with self._pub_lock:  # the loop and a command's answer publish from two threads
             self._pub.put(state.encode())
 
-    def _in_place(self) -> bool:
-        places = self._places
-        return bool(places) and all(self._placed(ref, x, y) for ref, (x, y, _h) in places.items())
-
-    def _placed(self, ref: RobotRef, x: float, y: float) -> bool:
-        st = self.field.robot(ref.team, ref.id).state
-        return st is not None and math.hypot(st.pose[0] - x, st.pose[1] - y) <= PLACED_M and abs(st.vel[0]) <= PLACED_MPS
-
     def step(self) -> wire.GameState:
         now = self._clock()
         ball = self._ball
         seen = None if ball is None or now - ball[2] > BALL_SEEN_S else (ball[0], ball[1])
-        in_place = self._in_place()
+        in_place = self.placer.in_place()
         with self._lock:
             actions = self.game.update(now, seen, in_place)
             state = game_state(self.game, self._wall_offset())
@@ -167,7 +215,7 @@ class RefereeNode:
                 action = self._actions.get(timeout=PLACE_AGAIN_S)
             except queue.Empty:
                 try:
-                    self._place_again()
+                    self.placer.place_again(self.stop)
                 except Exception:
                     log.exception("referee: placing the robots again failed")
                 continue
@@ -178,42 +226,9 @@ class RefereeNode:
                     self._ball = None  # the old sighting is not where the ball is now
                     self._place_pub.put(wire.PlaceBall(action.at).encode())
                 elif action.kind == "kickoff" and action.team is not None:
-                    self._kickoff(action.team)
+                    self.placer.kickoff(action.team, self.stop)
             except Exception:
                 log.exception("referee: %s failed", action)
-
-    def _kickoff(self, kicking: str) -> None:
-        with self._lock:
-            counter = self.game.counter
-        robots = self.field.robots(timeout=0.5)
-        places = kickoff_places(self.game.field, robots, kicking, self.game.blue_on_positive_half)
-        self._places, self._places_counter = places, counter
-        for ref, (x, y, h) in places.items():  # not waiting for each answer: the states say when all are there
-            if self.stop.is_set():
-                return
-            self.field.robot(ref.team, ref.id).send_position(x, y, h)
-
-    def _place_again(self) -> None:
-        """While a kickoff is prepared, send again each robot neither in place nor on its way there.
-
-        A send can be lost (the network drops under congestion), a robot can
-        start late or miss the liveliness query, and a strategy can override
-        the placement: the kickoff then waits for them all the same.
-        """
-        with self._lock:
-            command, counter = self.game.command, self.game.counter
-        if not command.startswith("PREPARE_KICKOFF") or self.stop.is_set():
-            return
-        if counter != self._places_counter or not self._places:  # not placed for this command yet, or no robot seen
-            self._kickoff(command.removeprefix("PREPARE_KICKOFF_").lower())
-            return
-        for ref, (x, y, h) in self._places.items():
-            robot = self.field.robot(ref.team, ref.id)
-            st = robot.state
-            on_its_way = (st is not None and st.target is not None
-                          and math.hypot(st.target[0] - x, st.target[1] - y) < 1e-3)
-            if not on_its_way and not self._placed(ref, x, y):
-                robot.send_position(x, y, h)
 
     def close(self) -> None:
         """Stop taking commands and frames, finish the actions, then undeclare (after :meth:`run` returned)."""

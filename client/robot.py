@@ -407,6 +407,12 @@ class Robot:
         check_timeout("ttl", ttl)
         return self._stream("kick", lambda seq: wire.encode_kick(speed, seq=seq, ttl=ttl))
 
+    def send_dribble(self, on: bool = True) -> int:
+        """Switch the dribbler on (or off) without waiting for the answer; returns its seq (see :meth:`dribble`)."""
+        if not isinstance(on, bool):
+            raise TypeError(f"on must be True or False, got {on!r}")
+        return self._stream("dribble", lambda seq: wire.encode_dribble(on, seq=seq))
+
     @property
     def renewing(self) -> bool:
         """Whether a velocity renewal is running for this robot."""

@@ -218,6 +218,9 @@ def add_scrimmage_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--endpoint", default=None, metavar="ENDPOINT",
                    help="the field's Zenoh endpoint, for your own tools to join (default tcp/127.0.0.1:<a free port>)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="play the match in simulated time in this one process, as fast as the CPU allows and the "
+                        "same for the same --seed (the strategies' Strategy classes; no network, no --view)")
     p.add_argument("--secure", default=None, metavar="DIR",
                    help="a secured field (SECURITY.md): every process with its role's credentials from DIR, "
                         "made there (racbot secure init, on tls/127.0.0.1:<a free port>) when DIR has none")
@@ -277,6 +280,8 @@ def main(args: argparse.Namespace) -> int:
     if not args.duration > 0:
         print(f"racbot scrimmage: --duration must be > 0 s, got {args.duration}", file=sys.stderr)
         return 2
+    if args.lockstep:
+        return _lockstep(args)
     robots = [RobotRef("blue", i) for i in range(args.blue)] + [RobotRef("yellow", i) for i in range(args.yellow)]
     files: dict[str, Path] = {}
     if args.secure is not None:
@@ -373,6 +378,56 @@ def main(args: argparse.Namespace) -> int:
     else:
         _print(summary)
     leave(0 if not died else 1)
+
+
+def _lockstep(args: argparse.Namespace) -> int:
+    """``--lockstep``: the match in simulated time (racbot.client.match), then the same summary."""
+    from racbot.client.match import Match
+    from racbot.client.strategy import load_strategy, stepper
+
+    refused = [name for name, on in (("--view", args.view), ("--secure", args.secure is not None),
+                                     ("--endpoint", args.endpoint is not None), ("--port", args.port is not None)) if on]
+    if refused:
+        print(f"racbot scrimmage: --lockstep runs without a network: {', '.join(refused)} cannot go with it",
+              file=sys.stderr)
+        return 2
+    try:
+        blue = stepper(load_strategy(args.strategy_blue), args.strategy_blue)
+        yellow = stepper(load_strategy(args.strategy_yellow), args.strategy_yellow)
+        match = Match(args.blue, args.yellow, blue, yellow, duration_s=args.duration, seed=args.seed,
+                      division=args.division, rate_hz=args.rate, kickoff_wait_s=args.kickoff_wait)
+    except ValueError as exc:
+        print(f"racbot scrimmage: {exc}", file=sys.stderr)
+        return 2
+    print(f"racbot scrimmage: {args.blue} v {args.yellow}, {args.duration:g} s of play in lockstep "
+          f"(simulated time, seed {args.seed})", file=sys.stderr, flush=True)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    started = time.perf_counter()
+
+    def progress(t: float) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        if t > 0 and int(t) % 10 == 0:
+            g = match.game
+            print(f"racbot scrimmage: {t:5.0f} s simulated ({t / (time.perf_counter() - started):.1f}x real time), "
+                  f"{g.time_left:5.0f} s left, blue {g.score['blue']} : {g.score['yellow']} yellow, {g.command}",
+                  file=sys.stderr, flush=True)
+    try:
+        summary = match.run(progress)
+    except KeyboardInterrupt:
+        summary = match.summary()
+        summary["interrupted"] = True
+    if match.failure:
+        print(f"racbot scrimmage: {match.failure}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        _print(summary)
+        print(f"simulated {summary['simulated_s']:.1f} s in {summary['wall_s']:.1f} s: "
+              f"{summary['speed_x_real_time']}x real time")
+    return 0 if not summary["died"] else 1
 
 
 def _referee_summary(children: list[_Child]) -> dict[str, Any]:

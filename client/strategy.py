@@ -6,9 +6,20 @@ with one function::
     def play(field: racbot.client.api.Field, team: str, stop: threading.Event) -> None
 
 ``play`` commands its team's robots through the client library (``field.world()``
-each frame, ``Robot.send_velocity`` / ``send_position`` / ``send_kick``) and
-returns once ``stop`` is set.  ``racbot scrimmage`` runs one a team;
-``examples/strategy_team.py`` and ``examples/strategy_trivial.py`` are two.
+each frame, ``Robot.send_velocity`` / ``send_position`` / ``send_kick`` /
+``send_dribble``) and returns once ``stop`` is set.  ``racbot scrimmage`` runs
+one a team; ``examples/strategy_team.py`` and ``examples/strategy_trivial.py``
+are two.
+
+A strategy that also runs in simulated time (``racbot scrimmage --lockstep``)
+decides in steps: the module has a class ``Strategy(field, team)`` with a
+``rate_hz`` and a ``step(world)`` that makes one decision from a
+:class:`~racbot.client.api.World` and returns at once (it sends, never waits:
+the ``send_*`` calls; ``get_config`` and ``robots`` are answered at once in
+simulated time).  Its ``play`` is then :func:`run`'s loop::
+
+    def play(field, team, stop):
+        run(Strategy(field, team), field, stop)
 """
 
 from __future__ import annotations
@@ -21,6 +32,7 @@ import sys
 import threading
 from pathlib import Path
 from types import ModuleType
+from typing import Any
 
 from racbot.client.api import Field
 from racbot.client.values import leave
@@ -47,6 +59,22 @@ def load_strategy(name: str) -> ModuleType:
     if not callable(getattr(module, "play", None)):
         raise ValueError(f"strategy {name}: it has no play(field, team, stop) function")
     return module
+
+
+def run(strategy: Any, field: Field, stop: threading.Event) -> None:
+    """Call ``strategy.step(field.world())`` ``strategy.rate_hz`` times a second until ``stop`` is set."""
+    period = 1.0 / float(strategy.rate_hz)
+    while not stop.wait(period):
+        strategy.step(field.world())
+
+
+def stepper(module: ModuleType, name: str) -> type:
+    """The module's ``Strategy`` class (for a match in simulated time); ValueError if it has none."""
+    cls = getattr(module, "Strategy", None)
+    if not isinstance(cls, type) or not callable(getattr(cls, "step", None)) or not hasattr(cls, "rate_hz"):
+        raise ValueError(f"strategy {name}: a lockstep match needs a class Strategy(field, team) with rate_hz and "
+                         "step(world) (see racbot.client.strategy); it has only play(), which runs in real time")
+    return cls
 
 
 def add_strategy_args(p: argparse.ArgumentParser) -> None:

@@ -9,6 +9,9 @@ HALT or while the referee prepares a kickoff (it places the robots), at most
 1.4 m/s and 0.6 m from the ball under STOP and ball placement.
 
     racbot strategy examples/strategy_team.py --team blue --connect tcp/127.0.0.1:7447
+
+It decides in steps (``Strategy.step``, 20 a second), so it also plays a
+match in simulated time: ``racbot scrimmage --lockstep``.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import math
 import threading
 
 from racbot.client.api import Field, RobotRef, World
+from racbot.client.strategy import run
 
 RATE_HZ = 20.0              # decisions a second
 BEHIND_M = 0.14             # the attacker's centre behind the ball, on the line to the goal
@@ -29,20 +33,23 @@ RESEND_M = 0.03             # a point target is sent again only when it moved th
 AVOID_M = 0.45              # other robots nearer than this push the steering away
 
 
-# The field's size (m): SSL division B until a robot's config says otherwise (see _learn_field).
-HALF_LENGTH, HALF_WIDTH, GOAL_HALF_WIDTH = 4.5, 3.0, 0.5
+class _Geometry:
+    """The field's size (m): SSL division B until a robot's config says otherwise (see :func:`_learn_field`)."""
+
+    half_length, half_width, goal_half_width = 4.5, 3.0, 0.5
 
 
-def _learn_field(field: Field, ref: RobotRef) -> None:
+def _learn_field(field: Field, ref: RobotRef) -> _Geometry:
     """The field's size from one of our robots' config (field.length_m, width_m, goal_width_m)."""
-    global HALF_LENGTH, HALF_WIDTH, GOAL_HALF_WIDTH
+    geometry = _Geometry()
     try:
         config = field.robot(ref.team, ref.id).get_config()
     except (TimeoutError, RuntimeError):
-        return  # keep division B's
-    HALF_LENGTH = config.get("field.length_m", 2 * HALF_LENGTH) / 2
-    HALF_WIDTH = config.get("field.width_m", 2 * HALF_WIDTH) / 2
-    GOAL_HALF_WIDTH = config.get("field.goal_width_m", 2 * GOAL_HALF_WIDTH) / 2
+        return geometry  # keep division B's
+    geometry.half_length = config.get("field.length_m", 2 * geometry.half_length) / 2
+    geometry.half_width = config.get("field.width_m", 2 * geometry.half_width) / 2
+    geometry.goal_half_width = config.get("field.goal_width_m", 2 * geometry.goal_half_width) / 2
+    return geometry
 
 
 def _clamp(v: float, lo: float, hi: float) -> float:
@@ -52,8 +59,9 @@ def _clamp(v: float, lo: float, hi: float) -> float:
 class _Player:
     """One robot's last commands, so a point target is not re-sent (each new one re-plans the path)."""
 
-    def __init__(self, robot) -> None:
+    def __init__(self, robot, geometry: _Geometry) -> None:
         self.robot = robot
+        self.geometry = geometry
         self.sent: tuple[float, float] | None = None
         self.kick_armed_at = -math.inf
         self.dribbling = False
@@ -62,7 +70,8 @@ class _Player:
         state = world.robots.get(self.robot.ref)
         if state is None:
             return
-        x, y = _clamp(x, -HALF_LENGTH + 0.1, HALF_LENGTH - 0.1), _clamp(y, -HALF_WIDTH + 0.1, HALF_WIDTH - 0.1)
+        half_l, half_w = self.geometry.half_length, self.geometry.half_width
+        x, y = _clamp(x, -half_l + 0.1, half_l - 0.1), _clamp(y, -half_w + 0.1, half_w - 0.1)
         px, py = state.pose[0], state.pose[1]
         dx, dy = x - px, y - py
         d = math.hypot(dx, dy)
@@ -85,30 +94,37 @@ class _Player:
             self.sent = (x, y)
 
 
-def play(field: Field, team: str, stop: threading.Event) -> None:
-    players: dict[RobotRef, _Player] = {}
-    tick = threading.Event()
-    t = 0.0
-    while not stop.is_set():
-        tick.wait(1.0 / RATE_HZ)
-        t += 1.0 / RATE_HZ
-        world = field.world()
+class Strategy:
+    """One team's decisions: :meth:`step`, ``rate_hz`` times a second."""
+
+    rate_hz = RATE_HZ
+
+    def __init__(self, field: Field, team: str) -> None:
+        self.field, self.team = field, team
+        self.players: dict[RobotRef, _Player] = {}
+        self.geometry: _Geometry | None = None
+        self.t = 0.0
+
+    def step(self, world: World) -> None:
+        self.t += 1.0 / RATE_HZ
+        t, team, field, players = self.t, self.team, self.field, self.players
         game = world.game
         command = game.command if game is not None else "FORCE_START"  # no referee: play
         ours = sorted(ref for ref in world.robots if ref.team == team)
-        if ours and not players:
-            _learn_field(field, ours[0])
+        if ours and self.geometry is None:
+            self.geometry = _learn_field(field, ours[0])
+        geometry = self.geometry or _Geometry()
         for ref in ours:
             if ref not in players:
-                players[ref] = _Player(field.robot(ref.team, ref.id))
+                players[ref] = _Player(field.robot(ref.team, ref.id), geometry)
         if command == "HALT" or command.startswith("PREPARE_KICKOFF") or not ours or world.ball is None:
             for p in players.values():
                 p.sent = None  # the referee moved them: send afresh afterwards
-            continue
+            return
         stopped = command == "STOP" or command.startswith("BALL_PLACEMENT")
         v_max = STOP_SPEED if stopped else 2.0
         defends_positive = (team == "blue") == bool(game is not None and game.blue_on_positive_half)
-        own_x = HALF_LENGTH if defends_positive else -HALF_LENGTH
+        own_x = geometry.half_length if defends_positive else -geometry.half_length
         goal_x = -own_x
         bx, by = world.ball
 
@@ -118,7 +134,7 @@ def play(field: Field, team: str, stop: threading.Event) -> None:
         if len(ours) > 1:
             ang = math.atan2(by, bx - own_x)
             kx = own_x + 0.3 * math.cos(ang)
-            ky = _clamp(0.3 * math.sin(ang), -GOAL_HALF_WIDTH + 0.1, GOAL_HALF_WIDTH - 0.1)
+            ky = _clamp(0.3 * math.sin(ang), -geometry.goal_half_width + 0.1, geometry.goal_half_width - 0.1)
             players[ours[0]].go(world, kx, ky, math.atan2(by - ky, bx - kx), v_max)
 
         # The attacker: the field player nearest the ball.
@@ -142,7 +158,7 @@ def play(field: Field, team: str, stop: threading.Event) -> None:
             heading_off = abs(math.remainder(s.pose[2] - aim, math.tau))
             if off < LINED_UP_M and heading_off < LINED_UP_RAD:
                 if not p.dribbling:
-                    p.robot.dribble(True)
+                    p.robot.send_dribble(True)
                     p.dribbling = True
                 if t - p.kick_armed_at > 1.0:
                     p.robot.send_kick(KICK_SPEED, ttl=1.0)
@@ -157,11 +173,15 @@ def play(field: Field, team: str, stop: threading.Event) -> None:
         for k, ref in enumerate(rest):
             lane = (k + 1) / (len(rest) + 1)
             x = (bx + own_x) / 2 + (0.3 if k % 2 else -0.3) * math.copysign(1.0, goal_x)
-            y = -HALF_WIDTH + 0.4 + lane * (2 * HALF_WIDTH - 0.8)
+            y = -geometry.half_width + 0.4 + lane * (2 * geometry.half_width - 0.8)
             if math.hypot(x - bx, y - by) < STOP_DISTANCE_M + 0.2:
                 y += math.copysign(STOP_DISTANCE_M + 0.2, y - by)
             players[ref].go(world, x, y, math.atan2(by - y, bx - x), v_max)
         for ref, player in players.items():
             if ref != attacker and player.dribbling:
-                player.robot.dribble(False)
+                player.robot.send_dribble(False)
                 player.dribbling = False
+
+
+def play(field: Field, team: str, stop: threading.Event) -> None:
+    run(Strategy(field, team), field, stop)

@@ -642,20 +642,7 @@ class RobotNode:
         return loop
 
     def state_message(self, snap: Snapshot) -> wire.State:
-        ref = snap.reference
-        est = snap.estimator
-        target = None if snap.target is None else (snap.target.x, snap.target.y, snap.target.h)
-        return wire.State(
-            t=snap.t_s + self._wall_offset_s, team=self.team, id=self.id, mode=snap.mode.value,
-            pose=(snap.pose.x, snap.pose.y, snap.pose.h), vel=(snap.v_mps, snap.w_radps), target=target,
-            localized=snap.localized, cov=snap.covariance, ref=(ref.x, ref.y, ref.h, ref.v, ref.w),
-            error=(snap.error.x, snap.error.y, snap.error.h), vel_desired=(snap.v_desired_mps, snap.w_desired_radps),
-            torque=(snap.torque_left_nm, snap.torque_right_nm), theta_v=snap.theta_v, theta_w=snap.theta_w,
-            arrived=snap.arrived, vision_age=snap.vision_age_s,
-            gating={"applied": est.frames_applied, "outliers": est.outliers_rejected, "too_late": est.too_late,
-                    "out_of_order": est.out_of_order, "resets": est.resets},
-            loop=self.counters(), fault_reason=snap.fault_reason, game=self.controller.game,
-        )
+        return state_message(snap, self.team, self.id, self._wall_offset_s, self.counters(), self.controller.game)
 
     # -- lifetime ----------------------------------------------------------------------
 
@@ -697,6 +684,25 @@ class RobotNode:
 
 
 _NAMES: dict[type, str] = {**COMMAND_NAMES, Kick: "kick", Dribble: "dribble"}
+
+
+def state_message(snap: Snapshot, team: str, robot_id: int, wall_offset_s: float, loop: dict[str, float],
+                  game: str) -> wire.State:
+    """The State message of a controller's ``snap`` (times moved by ``wall_offset_s``; ``loop``: its counters)."""
+    ref = snap.reference
+    est = snap.estimator
+    target = None if snap.target is None else (snap.target.x, snap.target.y, snap.target.h)
+    return wire.State(
+        t=snap.t_s + wall_offset_s, team=team, id=robot_id, mode=snap.mode.value,
+        pose=(snap.pose.x, snap.pose.y, snap.pose.h), vel=(snap.v_mps, snap.w_radps), target=target,
+        localized=snap.localized, cov=snap.covariance, ref=(ref.x, ref.y, ref.h, ref.v, ref.w),
+        error=(snap.error.x, snap.error.y, snap.error.h), vel_desired=(snap.v_desired_mps, snap.w_desired_radps),
+        torque=(snap.torque_left_nm, snap.torque_right_nm), theta_v=snap.theta_v, theta_w=snap.theta_w,
+        arrived=snap.arrived, vision_age=snap.vision_age_s,
+        gating={"applied": est.frames_applied, "outliers": est.outliers_rejected, "too_late": est.too_late,
+                "out_of_order": est.out_of_order, "resets": est.resets},
+        loop=loop, fault_reason=snap.fault_reason, game=game,
+    )
 
 
 def _name(command: Command) -> str:
