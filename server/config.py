@@ -146,12 +146,16 @@ class KinematicGains:
     # target's line (the regulator closes only the error along it and in heading) backs up along the
     # line, approach_back_gain times that offset (within the min and max), and drives in again; at most
     # approach_attempts times a command (and again after each arrival).  The heading leaves the target's
-    # by about atan(1.5 / approach_back_gain) on the way (4° here).
+    # by about atan(1.5 / approach_back_gain) on the way (4° here), for offsets up to
+    # approach_back_max_m / approach_back_gain (25 mm); the estimated offset must first stand still
+    # (within approach_lateral_m, every frame accepted) for approach_dwell_s: a push is seen a vision
+    # latency late, and the estimate follows it over a few frames.
     approach_lateral_m: float = 0.002
     approach_back_gain: float = 20.0
     approach_back_min_m: float = 0.06
-    approach_back_max_m: float = 0.3
+    approach_back_max_m: float = 0.5
     approach_attempts: int = 3  # 0: never park (a lateral error stays)
+    approach_dwell_s: float = 0.1
 
     def __post_init__(self) -> None:
         _check(self, positive=tuple(f.name for f in fields(self) if f.name != "approach_attempts"),
@@ -421,6 +425,7 @@ def bounds(cfg: ControllerConfig) -> dict[str, tuple[float, float, str | tuple[s
         "kinematic.approach_back_min_m": (0.0, 1.0, "a manoeuvre, not a second path"),
         "kinematic.approach_back_max_m": (0.0, 1.0, "a manoeuvre, not a second path"),
         "kinematic.approach_attempts": (0.0, 20.0, "a robot that fails 20 manoeuvres is blocked: it holds"),
+        "kinematic.approach_dwell_s": (0.0, 2.0, "a robot beside its target for 2 s has waited long enough"),
         "adaptive.lambda_v_ps": (0.0, 0.5 * cfg.control_rate_hz, discrete),
         "adaptive.lambda_w_ps": (0.0, 0.5 * cfg.control_rate_hz, discrete),
         "adaptive.bound_low": (0.05, 1.0, "a learned inertia or friction between 5 % and 100 % of the nominal"),

@@ -276,6 +276,8 @@ class Controller:
         self._fault_reason: str | None = None
         self._replans = 0
         self._approaches = 0  # manoeuvres (``_approach``) of the running setPosition since it started or arrived
+        # Since when it has wanted one, at which offset, and the estimator's doubted frames then.
+        self._beside: tuple[float, float, int] | None = None
         self.kicker = Kicker()
         self.loop_delay_s = 0.0  # the loop delay, filtered (see _DELAY_RISE_S)
         self.gain_scale = 1.0    # the feedback gains' schedule: 1 within the design delay
@@ -756,9 +758,22 @@ class Controller:
             ref = self.planner.sample(now_s)
         if (ref is not None and mode is _POSITION and self._heading_given and not self._anchor_pending
                 and self._approaches < cfg.kinematic.approach_attempts and self.planner.finished(now_s)
-                and self._target is not None and self.terminal.wants_approach(pose, self._target)
-                and self._approach(now_s, pose, v_meas, w_meas)):
-            ref = self.planner.sample(now_s)
+                and self._target is not None and self.terminal.wants_approach(pose, self._target)):
+            # Only an offset that has stood still for approach_dwell_s, every frame meanwhile accepted, is
+            # parked: a push is seen by vision a latency later, and the estimate follows it over a few
+            # frames, or rejects them until they re-localise it (planned at once, the manoeuvre is sized
+            # for the part seen so far, and the next one turns the robot further).
+            beside = TerminalRegulator.offsets(pose, self._target)[1]
+            stats = self.estimator.stats
+            doubted = stats.outliers_rejected + stats.resets
+            stood = self._beside
+            if stood is None or abs(beside - stood[1]) > cfg.kinematic.approach_lateral_m or doubted != stood[2]:
+                self._beside = (now_s, beside, doubted)
+            elif now_s - stood[0] >= cfg.kinematic.approach_dwell_s and self._approach(now_s, pose, v_meas, w_meas):
+                self._beside = None
+                ref = self.planner.sample(now_s)
+        else:
+            self._beside = None
         if mode is _HALTING and not self._anchor_pending and self.planner.finished(now_s):
             self.mode = _HALTED
             events.append(ControllerEvent(now_s, "halted", self._active_seq, self._halt_reason))

@@ -22,7 +22,7 @@ from racbot.server.config import ControllerConfig, default_config
 from racbot.server.estimator import PoseEstimator
 from racbot.server.geometry import Pose, wrap_angle
 from racbot.sim.camera import CameraParams
-from racbot.sim.disturbances import BlockedWheel, CableDrag, Script
+from racbot.sim.disturbances import BlockedWheel, CableDrag, Push, Script
 from racbot.sim.field import FieldSim
 from racbot.sim.lockstep import ROBOT_KEY, Lockstep, Trace
 from racbot.sim.plant import IDEAL, REALISTIC, Plant, factors
@@ -547,6 +547,128 @@ def rate_sweep(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL,
     return ScenarioResult("rate-sweep", metrics, checks, extra={"table": table})
 
 
+# --- Pushes and drags, mid-move and after arrival ------------------------------
+
+PUSH_START, PUSH_TARGET = Pose(-1.0, 0.3, 0.0), Pose(0.6, -0.2, 0.4)
+PUSH_IMPULSE_NS = 1.0          # the issue's 1 N·s (0.4 m/s on the 2.5 kg robot)
+PUSH_MID_MOVE_S = 1.0          # after the command, mid-move
+DRAG_N, DRAG_S = 3.0, 2.0      # the issue's 3 N, for 2 s
+PUSH_SETTLE_S = 8.0            # to be back within tolerance after the disturbance
+PUSH_HEADING_MAX_RAD = math.radians(5.0)
+
+# (name, when: "mid-move" or "arrived", kind: "push" or "drag", direction: "side" or "along")
+PUSH_CASES = tuple((f"{kind} {direction} {when}", when, kind, direction)
+                   for kind in ("push", "drag") for when in ("mid-move", "arrived")
+                   for direction in ("side", "along"))
+
+
+def _disturb_at(sim: Lockstep, t_s: float, kind: str, direction: str) -> float:
+    """Start the disturbance at ``t_s`` on the robot as it stands; returns when it ends."""
+    h = sim.body.pose.h
+    ux, uy = (-math.sin(h), math.cos(h)) if direction == "side" else (math.cos(h), math.sin(h))
+    script = sim.field.scripts[ROBOT_KEY]
+    if kind == "push":
+        script.add(Push(t_s, PUSH_IMPULSE_NS * ux, PUSH_IMPULSE_NS * uy))
+        return t_s
+    # A cable pulling sideways (to the robot's left), or back along its heading, from 100 m away.
+    sign = 1.0 if direction == "side" else -1.0
+    pose = sim.body.pose
+    script.add(CableDrag(DRAG_N, pose.x + sign * 100.0 * ux, pose.y + sign * 100.0 * uy, t_s, t_s + DRAG_S))
+    return t_s + DRAG_S
+
+
+def push_run(cfg: ControllerConfig, when: str, kind: str, direction: str, seed: int,
+             plant: Plant) -> tuple[dict[str, float], Trace]:
+    """One setPosition disturbed once; success: back within 5 mm / 1° (ground truth) and, after arrival, never
+    more than 5° off the target's heading."""
+    sim = Lockstep(cfg, PUSH_START, seed=seed, plant=plant)
+    t_cmd = 0.2
+    target = PUSH_TARGET
+    sim.schedule(t_cmd, SetPosition(target.x, target.y, target.h, seq=1))
+    traces = [sim.run(t_cmd)]
+    if when == "mid-move":
+        traces.append(sim.run(PUSH_MID_MOVE_S))
+    else:  # arrived and held a moment
+        arrived = None
+        while arrived is None and sim.now_s < t_cmd + BATTERY_TIME_BOUND_S:
+            traces.append(sim.run(0.1))
+            arrivals = traces[-1].events_of("arrived")
+            arrived = arrivals[0].t_s if arrivals else None
+        traces.append(sim.run(0.5))
+    t_disturb = sim.now_s + 0.01
+    ends = _disturb_at(sim, t_disturb, kind, direction)
+    traces.append(sim.run(ends - sim.now_s + PUSH_SETTLE_S))
+    trace = _joined(traces)
+    t = trace["t"]
+    after = t >= t_disturb
+    pos_err = np.hypot(trace["x"] - target.x, trace["y"] - target.y)
+    head_err = np.abs([wrap_angle(target.h - h) for h in trace["h"]])
+    pose = sim.body.pose
+    final_pos, final_head = pose.distance_to(target), abs(wrap_angle(target.h - pose.h))
+    ok = final_pos <= BATTERY_TOL_M and final_head <= BATTERY_TOL_RAD
+    # After arrival: how far the robot turned from the target's heading, and how far the disturbance
+    # moved it; mid-move: how far it went off its reference.
+    worst_heading = float(head_err[after].max()) if when == "arrived" else math.nan
+    if when == "arrived":
+        ok = ok and worst_heading <= PUSH_HEADING_MAX_RAD
+    off_path = np.hypot(trace["x"] - trace["ref_x"], trace["y"] - trace["ref_y"])
+    settled = np.maximum(pos_err / BATTERY_TOL_M, head_err / BATTERY_TOL_RAD)
+    return ({"success": float(ok), "position_error_m": final_pos, "heading_error_rad": final_head,
+             # how far the disturbance itself moved it: until 0.2 s after it ended (the slide has stopped)
+             "max_displacement_m": float(pos_err[after & (t <= ends + 0.2)].max()) if when == "arrived" else math.nan,
+             "max_path_error_m": float(off_path[after].max()) if when == "mid-move" else math.nan,
+             "max_heading_excursion_rad": worst_heading,
+             "recovery_time_s": _settle_time(t, settled, 1.0, ends)}, trace)
+
+
+def _joined(traces: list[Trace]) -> Trace:
+    """Consecutive chunks of one run as one trace."""
+    columns = {k: np.concatenate([tr.columns[k] for tr in traces]) for k in traces[0].columns}
+    return Trace(columns, [m for tr in traces for m in tr.modes], np.concatenate([tr.vision for tr in traces]),
+                 [e for tr in traces for e in tr.events])
+
+
+def push_recovery(seed: int = 0, progress: Progress = _quiet, plant: Plant = IDEAL,
+                  rate_hz: float | None = None) -> ScenarioResult:
+    """1 N·s pushes and 3 N drags (2 s), sideways and along the heading, mid-move and after arrival.
+
+    Each case is one setPosition with a heading, disturbed once.  Success: back within 5 mm / 1° of
+    the target in ground truth, 8 s after the disturbance ends; after arrival, never more than 5°
+    off the target's heading (a small push is no reason to turn around).
+    """
+    cfg = scenario_config(rate_hz)
+    metrics: dict[str, float] = {}
+    traces: dict[str, Trace] = {}
+    results = []
+    for i, (name, when, kind, direction) in enumerate(PUSH_CASES):
+        result, trace = push_run(cfg, when, kind, direction, seed * 1000 + i, plant)
+        results.append(result)
+        traces[name] = trace
+        key = name.replace(" ", "_").replace("-", "_")
+        metrics[f"{key}_position_error_m"] = result["position_error_m"]
+        metrics[f"{key}_recovery_time_s"] = result["recovery_time_s"]
+        if when == "arrived":
+            metrics[f"{key}_heading_excursion_rad"] = result["max_heading_excursion_rad"]
+            metrics[f"{key}_displacement_m"] = result["max_displacement_m"]
+            how = (f"turned {math.degrees(result['max_heading_excursion_rad']):5.2f} deg, "
+                   f"moved {result['max_displacement_m'] * 1000:5.1f} mm")
+        else:
+            metrics[f"{key}_path_error_m"] = result["max_path_error_m"]
+            how = f"off its path {result['max_path_error_m'] * 1000:5.1f} mm"
+        progress(f"{name:22s} final {result['position_error_m'] * 1000:5.2f} mm, {how}, within tolerance after "
+                 f"{result['recovery_time_s']:.2f} s{'' if result['success'] else '  FAILED'}")
+    arrived = [r for (_, when, _, _), r in zip(PUSH_CASES, results) if when == "arrived"]
+    metrics["success_rate"] = float(np.mean([r["success"] for r in results]))
+    metrics["max_heading_excursion_after_arrival_rad"] = max(r["max_heading_excursion_rad"] for r in arrived)
+    metrics["max_position_error_m"] = max(r["position_error_m"] for r in results)
+    checks = [("every case back within 5 mm / 1 deg", all(r["position_error_m"] <= BATTERY_TOL_M
+                                                          and r["heading_error_rad"] <= BATTERY_TOL_RAD
+                                                          for r in results)),
+              ("no heading excursion beyond 5 deg after arrival",
+               metrics["max_heading_excursion_after_arrival_rad"] <= PUSH_HEADING_MAX_RAD)]
+    return ScenarioResult("push-recovery", metrics, checks, traces, {"results": results})
+
+
 SCENARIOS: dict[str, Callable[..., ScenarioResult]] = {
     "fig2-filter": fig2_filter,
     "fig3a-setpoint": fig3a_setpoint,
@@ -558,4 +680,5 @@ SCENARIOS: dict[str, Callable[..., ScenarioResult]] = {
     "realism-ablation": realism_ablation,
     "identity-swap": identity_swap,
     "rate-sweep": rate_sweep,
+    "push-recovery": push_recovery,
 }
