@@ -6,13 +6,15 @@ For each size N (N a side; 11 on division A, otherwise B) and round, in turn:
 
 - ``match``: ``racbot.client.match.Match`` with the example team strategy on
   both sides for ``--seconds`` of play (500 Hz control, 1 kHz MuJoCo physics,
-  the ball, four cameras, the referee), simulated seconds per wall second;
+  the ball, four cameras, the referee), simulated seconds per wall second,
+  with a worker process (``workers=1``, the default on two cores) and
+  without one (``workers=0``: every controller in the match's process);
 - ``physics``: the same field (``FieldSim``, MuJoCo, the ball, four cameras)
   with every robot on constant torques and no controller, over the same
   simulated time: the floor the controllers, referee and strategies add to.
 
-The table gives medians over rounds, and the share of the match's wall time
-that is the physics.  Rounds alternate the two so machine noise hits both.
+The table gives medians over rounds; each round runs the three in turn, so
+machine noise hits them alike, and checks that the two matches were the same.
 """
 
 from __future__ import annotations
@@ -27,12 +29,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _match_speed(n: int, seconds: float, seed: int) -> tuple[float, float, dict]:
+def _match_speed(n: int, seconds: float, seed: int, workers: int) -> tuple[float, float, dict]:
     from racbot.client.match import Match
     from racbot.client.strategy import load_strategy, stepper
 
     team = stepper(load_strategy(str(ROOT / "examples" / "strategy_team.py")), "team")
-    match = Match(n, n, team, team, duration_s=seconds, seed=seed, division="A" if n > 6 else "B")
+    match = Match(n, n, team, team, duration_s=seconds, seed=seed, division="A" if n > 6 else "B",
+                  workers=workers)
     summary = match.run()
     return summary["speed_x_real_time"], summary["simulated_s"], summary
 
@@ -67,19 +70,25 @@ def main() -> None:
     args = p.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
     print(f"lockstep match: {args.seconds:g} s of play a run, {args.rounds} rounds, medians", flush=True)
-    print(f"{'game':>8} | {'match x real':>12} {'per round':>22} | {'physics x real':>14} | physics share of match")
+    print(f"{'game':>8} | {'with a worker':>13} {'per round':>16} | {'one process':>11} | {'worker gain':>11} | "
+          f"{'physics alone':>13}")
     for n in sizes:
-        match, physics = [], []
+        shared, alone, physics = [], [], []
         for r in range(args.rounds):
-            speed, simulated, summary = _match_speed(n, args.seconds, seed=r)
-            match.append(speed)
+            speed, simulated, summary = _match_speed(n, args.seconds, seed=r, workers=1)
+            shared.append(speed)
+            speed0, _, summary0 = _match_speed(n, args.seconds, seed=r, workers=0)
+            alone.append(speed0)
             physics.append(_physics_speed(n, simulated, seed=r))
-            print(f"  {n} v {n} round {r}: {speed:.2f}x, physics {physics[-1]:.1f}x, score "
-                  f"{summary['score']['blue']}:{summary['score']['yellow']}", file=sys.stderr, flush=True)
-        m, ph = statistics.median(match), statistics.median(physics)
-        rounds = " ".join(f"{s:.2f}" for s in match)
-        print(f"{n:>3} v {n:<2} | {m:>11.2f}x {rounds:>22} | {ph:>13.1f}x | {m / ph:>6.0%}", flush=True)
-
+            same = {k: v for k, v in summary.items() if k not in ("wall_s", "speed_x_real_time")} == \
+                {k: v for k, v in summary0.items() if k not in ("wall_s", "speed_x_real_time")}
+            print(f"  {n} v {n} round {r}: {speed:.2f}x with a worker, {speed0:.2f}x without, physics "
+                  f"{physics[-1]:.1f}x, score {summary['score']['blue']}:{summary['score']['yellow']}, "
+                  f"{'the same match' if same else 'A DIFFERENT MATCH'}", file=sys.stderr, flush=True)
+        m, m0, ph = statistics.median(shared), statistics.median(alone), statistics.median(physics)
+        rounds = " ".join(f"{s:.2f}" for s in shared)
+        print(f"{n:>3} v {n:<2} | {m:>12.2f}x {rounds:>16} | {m0:>10.2f}x | {m / m0:>10.2f}x | {ph:>12.1f}x",
+              flush=True)
 
 if __name__ == "__main__":
     main()

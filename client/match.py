@@ -34,6 +34,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import multiprocessing
+import os
+import signal
 import time
 from collections import deque
 from typing import Any, Callable
@@ -59,6 +62,38 @@ STILL_MPS = 0.01           # the real-time scrimmage's (client.scrimmage)
 TOUCH_M, TOUCH_CLEAR_M = 0.185, 0.2
 END_GRACE_S = 30.0         # the match ends this long after its duration at the latest, as in real time
 FINAL_HALT_WAIT_S = 5.0    # after the final HALT, until every robot is still
+LOCAL_SHARE_ROBOTS = 8     # with a worker: the field, referee and strategies cost about this many robots' ticks
+
+
+def _control(controller: Controller, t: float, counts: tuple[int, int], kicked: int, vision: list[VisionPose],
+             due: list[Command], torque_time: float | None, rule: str, snapshot: bool) -> tuple:
+    """One robot's control tick: (left, right, brake, kick, dribble, accepted, rejected, error, snapshot)."""
+    controller.obey(rule)
+    try:
+        result = controller.tick(t, counts, vision, due, kicked=kicked, torque_time_s=torque_time)
+    except Exception as exc:
+        reason = f"internal error in the control tick: {type(exc).__name__}: {exc}"[:300]
+        controller.fault(t, reason)
+        return 0.0, 0.0, True, None, False, 0, len(due), reason, None
+    accepted = rejected = 0
+    for ev in result.events:
+        if ev.kind == "accepted":
+            accepted += 1
+        elif ev.kind == "rejected":
+            rejected += 1
+    return (result.torque_left_nm, result.torque_right_nm, result.brake, result.kick, result.dribble, accepted,
+            rejected, None, result.snapshot if snapshot else None)
+
+
+def _worker(conn: Any, config: ControllerConfig, count: int) -> None:
+    """A second process's robots: ``count`` controllers ticked as the match asks, answered in order."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the match's to handle: it ends this one
+    controllers = [Controller(config) for _ in range(count)]
+    while (msg := conn.recv()) is not None:
+        t, torque_time, rule, snapshot, items = msg
+        conn.send([_control(controllers[i], t, counts, kicked, vision, due, torque_time, rule, snapshot)
+                   for i, (counts, kicked, vision, due) in enumerate(items)])
+    conn.close()
 
 
 class LockstepError(RuntimeError):
@@ -82,16 +117,16 @@ class SimRobot:
     dribble = _waits("dribble")
     halt = _waits("halt")
 
-    def __init__(self, match: "Match", ref: RobotRef, config: ControllerConfig) -> None:
+    def __init__(self, match: "Match", ref: RobotRef, config: ControllerConfig, local: bool = True) -> None:
         self._match = match
         self.ref = ref
         self.config = config
-        self.controller = Controller(config)
+        self.controller = Controller(config) if local else None  # None: it runs in the worker process
+        self.rule = "none"  # the game rule it obeys
         self.inbox: deque[tuple[float, Command]] = deque()
         self.vision: list[VisionPose] = []
         self.published: Snapshot | None = None  # the latest state "on the wire" (STATE_RATE_HZ)
         self._state: wire.State | None = None
-        self.last: Snapshot | None = None  # the latest tick's
         self.kicker_on = False  # the kicker armed or the dribbler on at the latest tick
         self.ticks = self.accepted = self.rejected = self.tick_errors = 0
 
@@ -115,7 +150,7 @@ class SimRobot:
         if self._state is None or self._state.t != snap.t_s:
             loop = {"ticks": float(self.ticks), "rate_hz": self.config.control_rate_hz, "overruns": 0.0,
                     "tick_errors": float(self.tick_errors)}
-            self._state = state_message(snap, self.ref.team, self.ref.id, 0.0, loop, self.controller.game)
+            self._state = state_message(snap, self.ref.team, self.ref.id, 0.0, loop, self.rule)
         return self._state
 
     def _send(self, make: Callable[[int], Command]) -> int:
@@ -198,6 +233,10 @@ class Match:
     kickoff_wait_s: float = 15.0
     command_latency_s: float = COMMAND_LATENCY_S
     physics_rate_hz: float = 1000.0
+    # A second process ticks some robots' controllers while this one steps the field and ticks the
+    # rest (the same results to the last bit: only where each controller runs differs).  None: one
+    # when the machine has two cores or more and the match four robots or more.
+    workers: int | None = None
 
     def __post_init__(self) -> None:
         for name in ("blue", "yellow"):
@@ -221,7 +260,15 @@ class Match:
                             camera_params=dataclasses.replace(CameraParams(), cameras=4), seed=self.seed,
                             physics_rate_hz=self.physics_rate_hz, max_catch_up_s=1.0, field=config.field,
                             physics="mujoco", ball=BallParams())
-        self.robots: dict[RobotRef, SimRobot] = {ref: SimRobot(self, ref, config) for ref in refs}
+        if self.workers is None:
+            self.workers = 1 if (os.cpu_count() or 1) >= 2 and len(refs) >= 4 else 0
+        if self.workers not in (0, 1):
+            raise ValueError(f"workers must be 0 or 1, got {self.workers!r}")
+        # This process steps the physics, the referee and the strategies, worth about six robots' ticks:
+        # it keeps that many fewer than half of the robots, the worker the rest.
+        local = len(refs) if not self.workers else max(0, (len(refs) - LOCAL_SHARE_ROBOTS) // 2)
+        self.robots: dict[RobotRef, SimRobot] = {ref: SimRobot(self, ref, config, local=i < local)
+                                                 for i, ref in enumerate(refs)}
         self.now_s = 0.0
         self._seq = 0
         self.rejections: list[tuple[float, str, str]] = []  # (t, robot, reason) of commands refused on sending
@@ -294,36 +341,38 @@ class Match:
 
     # -- the match ----------------------------------------------------------------------------
 
-    def _tick_robot(self, t: float, key: tuple[str, int], robot: SimRobot, torque_time: float | None) -> None:
-        sim = self.sim
+    def _inputs(self, t: float, index: int, robot: SimRobot) -> tuple:
+        """What a robot's tick at ``t`` takes: encoder counts, the last kick fired, its vision, the commands due."""
         due: list[Command] = []
         inbox = robot.inbox
         while inbox and inbox[0][0] <= t + 1e-12:
             due.append(inbox.popleft()[1])
         vision, robot.vision = robot.vision, []
-        try:
-            result = robot.controller.tick(t, sim.encoder(key), vision, due, kicked=sim.kicked(key),
-                                           torque_time_s=torque_time)
-        except Exception as exc:  # as a robot process does: this robot faults, the match goes on
+        world = self.sim.world
+        assert world is not None
+        return world.encoder_counts(index), world.kicked[index], vision, due
+
+    def _apply(self, key: tuple[str, int], robot: SimRobot, out: tuple) -> None:
+        """A robot's tick (``_control``'s outcome) on the field: torques or brakes, kicker, answers, state."""
+        sim = self.sim
+        left, right, brake, kick, dribble, accepted, rejected, error, snap = out
+        if error is not None:  # as a robot process does: this robot faults, the match goes on
             robot.tick_errors += 1
+            robot.rejected += rejected
             sim.brake(key)
-            robot.controller.fault(t, f"internal error in the control tick: {type(exc).__name__}: {exc}"[:300])
-            robot.rejected += len(due)
             return
         robot.ticks += 1
-        if result.kick is not None or result.dribble or robot.kicker_on:
-            sim.set_kicker(key, result.kick, result.dribble)
-            robot.kicker_on = result.kick is not None or result.dribble
-        if result.brake:
+        if kick is not None or dribble or robot.kicker_on:
+            sim.set_kicker(key, kick, dribble)
+            robot.kicker_on = kick is not None or dribble
+        if brake:
             sim.brake(key)
         else:
-            sim.set_torque(key, result.torque_left_nm, result.torque_right_nm)
-        for ev in result.events:
-            if ev.kind == "accepted":
-                robot.accepted += 1
-            elif ev.kind == "rejected":
-                robot.rejected += 1
-        robot.last = result.snapshot
+            sim.set_torque(key, left, right)
+        robot.accepted += accepted
+        robot.rejected += rejected
+        if snap is not None:
+            robot.published = snap
 
     def run(self, progress: Callable[[float], None] | None = None) -> dict[str, Any]:
         """Play the match to its end (the referee's final HALT, robots still) and return the summary."""
@@ -333,8 +382,20 @@ class Match:
         tick_s = spt * dt
         state_every = max(1, round(self.config.control_rate_hz / STATE_RATE_HZ))
         truth_every = max(1, round(self.config.control_rate_hz / TRUTH_RATE_HZ))
-        keyed = [((ref.team, ref.id), robot) for ref, robot in self.robots.items()]
+        local = [((ref.team, ref.id), robot) for ref, robot in self.robots.items() if robot.controller is not None]
+        remote = [((ref.team, ref.id), robot) for ref, robot in self.robots.items() if robot.controller is None]
+        keyed = local + remote  # this process's robots first, then the worker's
+        conn = process = None
+        if remote:
+            spawn = multiprocessing.get_context("spawn")  # no fork of a process holding MuJoCo's and numpy's state
+            conn, child = spawn.Pipe()
+            process = spawn.Process(target=_worker, args=(child, self.config, len(remote)), daemon=True,
+                                    name="racbot-match-worker")
+            process.start()
+            child.close()
         by_key = {key: robot for key, robot in keyed}
+        assert sim.world is not None
+        index = sim.world.index  # (team, id) -> the robot's place in the MuJoCo world
         referee_period, next_referee, next_place_again = 1.0 / PUBLISH_HZ, 0.0, PLACE_AGAIN_S
         strategies = list(self.strategies.items())
         next_step = {team: 0.0 for team, _ in strategies}
@@ -342,59 +403,93 @@ class Match:
         self.game_message = game_state(game, 0.0)
         limit = self.duration_s + END_GRACE_S
         end_at: float | None = None
-        torque_time: float | None = None
+        torque_time: float | None = None  # when the torque driving the wheels at this tick was computed
+        driving: float | None = None      # ... and at the next one
         next_progress = 0.0
-        k = 0
-        started = time.perf_counter()
-        while True:
-            self.wall_s = time.perf_counter() - started
-            t = k * tick_s
-            self.now_s = t
-            sim.advance(t)
-            for frame in sim.camera.arrived(t):
-                for d in frame.detections:
-                    robot = by_key.get(d.key[:2])
-                    if robot is not None:
-                        robot.vision.append(VisionPose(frame.t_capture_s, d.x, d.y, d.h))
-                if frame.balls:
-                    bx, by = frame.balls[-1]
-                    self.ball_seen = (bx, by, frame.t_capture_s)
-            if t >= next_referee - 1e-12:
-                self._referee(t)
-                next_referee += referee_period
-            if t >= next_place_again - 1e-12:
-                self.placer.place_again()
-                next_place_again += PLACE_AGAIN_S
-            for team, strategy in strategies:
-                if t >= next_step[team] - 1e-12 and f"strategy {team}" not in self.died:
-                    next_step[team] += 1.0 / float(strategy.rate_hz)
+        try:
+            k = 0
+            started = time.perf_counter()
+            while True:
+                self.wall_s = time.perf_counter() - started
+                t = k * tick_s
+                self.now_s = t
+                # The field stands at t, driven since the last tick by the torques of the tick before it.
+                for frame in sim.camera.arrived(t):
+                    for d in frame.detections:
+                        robot = by_key.get(d.key[:2])
+                        if robot is not None:
+                            robot.vision.append(VisionPose(frame.t_capture_s, d.x, d.y, d.h))
+                    if frame.balls:
+                        bx, by = frame.balls[-1]
+                        self.ball_seen = (bx, by, frame.t_capture_s)
+                # Every robot's tick at t (under the game rule as the referee left it at the last tick),
+                # while this process judges the game, lets the strategies decide and steps the field on
+                # under the torques it already has: a tick's torques reach the motors one control period
+                # later (as a robot process's reach the field's next wake), so the worker's robots and
+                # this process's field run side by side, and the match is the same wherever each
+                # controller runs.
+                rule = game_rule(game.command, silent=False)
+                snapshot = k % state_every == 0
+                inputs = [self._inputs(t, index[key], robot) for key, robot in keyed]
+                if remote:
                     try:
-                        strategy.step(self.field.world())
-                    except Exception as exc:  # the real-time scrimmage ends when a strategy dies: so here
-                        self.died.append(f"strategy {team}")
-                        self.failure = f"strategy {team} raised {type(exc).__name__}: {exc}"
-            self._heard(t)
-            rule = game_rule(game.command, silent=False)
-            for key, robot in keyed:
-                robot.controller.obey(rule)
-                self._tick_robot(t, key, robot, torque_time)
-            torque_time = t
-            if k % state_every == 0:
-                for _, robot in keyed:
-                    if robot.last is not None:
-                        robot.published = robot.last
-            if k % truth_every == 0:
-                self._watch(t)
-            if progress is not None and t >= next_progress:
-                next_progress = t + 1.0
-                progress(t)
-            k += 1
-            if self.died or t >= limit:
-                break
-            if end_at is None and game.stage == "POST_GAME" and game.command == "HALT":
-                end_at = t + FINAL_HALT_WAIT_S
-            if end_at is not None and (self._halt_since is None or t >= end_at):
-                break
+                        conn.send((t, torque_time, rule, snapshot, inputs[len(local):]))
+                    except OSError as exc:  # the worker died between ticks (see the recv below)
+                        self.died.append("lockstep worker")
+                        self.failure = f"the lockstep worker process ended: {exc!r} (exit {process.exitcode})"
+                        break
+                if k % truth_every == 0:
+                    self._watch(t)
+                if t >= next_referee - 1e-12:
+                    self._referee(t)
+                    next_referee += referee_period
+                if t >= next_place_again - 1e-12:
+                    self.placer.place_again()
+                    next_place_again += PLACE_AGAIN_S
+                for team, strategy in strategies:
+                    if t >= next_step[team] - 1e-12 and f"strategy {team}" not in self.died:
+                        next_step[team] += 1.0 / float(strategy.rate_hz)
+                        try:
+                            strategy.step(self.field.world())
+                        except Exception as exc:  # the real-time scrimmage ends when a strategy dies: so here
+                            self.died.append(f"strategy {team}")
+                            self.failure = f"strategy {team} raised {type(exc).__name__}: {exc}"
+                self._heard(t)
+                sim.advance(t + tick_s)
+                outs = [_control(robot.controller, t, *inputs[i], torque_time, rule, snapshot)
+                        for i, (_, robot) in enumerate(local)]
+                if remote:
+                    try:
+                        outs += conn.recv()
+                    except (EOFError, OSError) as exc:  # the worker died: the match ends, as it would without a robot
+                        self.died.append("lockstep worker")
+                        self.failure = f"the lockstep worker process ended: {exc!r} (exit {process.exitcode})"
+                        break
+                for (key, robot), out in zip(keyed, outs):
+                    self._apply(key, robot, out)
+                    robot.rule = rule
+                torque_time = driving
+                driving = t  # the torques just applied drive the wheels from the next tick
+                if progress is not None and t >= next_progress:
+                    next_progress = t + 1.0
+                    progress(t)
+                k += 1
+                if self.died or t >= limit:
+                    break
+                if end_at is None and game.stage == "POST_GAME" and game.command == "HALT":
+                    end_at = t + FINAL_HALT_WAIT_S
+                if end_at is not None and (self._halt_since is None or t >= end_at):
+                    break
+        finally:
+            if conn is not None and process is not None:
+                try:
+                    conn.send(None)
+                except OSError:
+                    pass
+                process.join(10.0)
+                if process.is_alive():
+                    process.kill()
+                conn.close()
         self.wall_s = time.perf_counter() - started
         return self.summary()
 

@@ -221,6 +221,9 @@ def add_scrimmage_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lockstep", action="store_true",
                    help="play the match in simulated time in this one process, as fast as the CPU allows and the "
                         "same for the same --seed (the strategies' Strategy classes; no network, no --view)")
+    p.add_argument("--workers", type=int, choices=(0, 1), default=None,
+                   help="with --lockstep: 1 ticks part of the robots in a second process (the same match, faster "
+                        "on two cores; the default on a machine with two or more), 0 keeps them all in this one")
     p.add_argument("--secure", default=None, metavar="DIR",
                    help="a secured field (SECURITY.md): every process with its role's credentials from DIR, "
                         "made there (racbot secure init, on tls/127.0.0.1:<a free port>) when DIR has none")
@@ -282,6 +285,10 @@ def main(args: argparse.Namespace) -> int:
         return 2
     if args.lockstep:
         return _lockstep(args)
+    if args.workers is not None:
+        print("racbot scrimmage: --workers goes with --lockstep (in real time the robots run in processes of up "
+              "to three)", file=sys.stderr)
+        return 2
     robots = [RobotRef("blue", i) for i in range(args.blue)] + [RobotRef("yellow", i) for i in range(args.yellow)]
     files: dict[str, Path] = {}
     if args.secure is not None:
@@ -395,7 +402,8 @@ def _lockstep(args: argparse.Namespace) -> int:
         blue = stepper(load_strategy(args.strategy_blue), args.strategy_blue)
         yellow = stepper(load_strategy(args.strategy_yellow), args.strategy_yellow)
         match = Match(args.blue, args.yellow, blue, yellow, duration_s=args.duration, seed=args.seed,
-                      division=args.division, rate_hz=args.rate, kickoff_wait_s=args.kickoff_wait)
+                      division=args.division, rate_hz=args.rate, kickoff_wait_s=args.kickoff_wait,
+                      workers=args.workers)
     except ValueError as exc:
         print(f"racbot scrimmage: {exc}", file=sys.stderr)
         return 2

@@ -25,8 +25,8 @@ def _truth(match: Match) -> list[tuple[float, ...]]:
     return out + [match.sim.ball()]
 
 
-def _played(seed: int, duration_s: float = 4.0) -> tuple[dict, list[tuple[float, ...]]]:
-    match = Match(2, 1, TEAM, TRIVIAL, duration_s=duration_s, seed=seed)
+def _played(seed: int, duration_s: float = 4.0, workers: int = 0) -> tuple[dict, list[tuple[float, ...]]]:
+    match = Match(2, 1, TEAM, TRIVIAL, duration_s=duration_s, seed=seed, workers=workers)
     summary = match.run()
     for key in ("wall_s", "speed_x_real_time"):
         summary.pop(key)
@@ -40,6 +40,13 @@ def test_a_lockstep_match_is_the_same_bit_for_bit_for_the_same_seed_and_not_for_
     assert truth == truth_again  # every robot's and the ball's true state, exactly
     _, other = _played(4)
     assert other != truth
+
+
+def test_a_match_with_a_worker_process_is_the_match_without_one():
+    alone, truth = _played(5)
+    shared, truth_shared = _played(5, workers=1)  # every robot's controller in the worker (three robots)
+    assert shared == alone and truth_shared == truth
+    assert shared["robots"]["blue/1"]["ticks"] > 0
 
 
 def test_a_lockstep_match_has_the_scrimmage_summary_and_ends_on_the_final_halt_with_every_robot_still():
@@ -126,3 +133,27 @@ def test_racbot_scrimmage_lockstep_refuses_what_needs_a_network_and_a_strategy_w
     only_play.write_text("def play(field, team, stop):\n    stop.wait()\n")
     out = _racbot("scrimmage", "--lockstep", "--strategy-blue", str(only_play))
     assert out.returncode == 2 and "class Strategy" in out.stderr
+
+
+class _KillsTheWorker:
+    rate_hz = 10.0
+
+    def __init__(self, field, team):
+        self.steps = 0
+
+    def step(self, world):
+        import multiprocessing
+        import os
+        import signal
+
+        self.steps += 1
+        if self.steps == 5:
+            for child in multiprocessing.active_children():
+                os.kill(child.pid, signal.SIGKILL)
+
+
+def test_a_match_whose_worker_dies_ends_with_a_summary_that_says_so():
+    match = Match(2, 2, _KillsTheWorker, TRIVIAL, duration_s=30.0, seed=0, workers=1)
+    summary = match.run()
+    assert summary["died"] == ["lockstep worker"] and summary["processes_died"] == 1
+    assert "worker" in (match.failure or "") and summary["simulated_s"] < 2.0
