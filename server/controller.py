@@ -695,8 +695,9 @@ class Controller:
                 self._stale_seen = (stats.frames_applied, stats.outliers_rejected + stats.resets)
                 self._stale_run = 0
 
-        for meas in vision:
-            self.estimator.add_vision(now_s, meas)
+        frames = vision if isinstance(vision, list) else list(vision)
+        if frames:  # one re-prediction for the frames of several cameras
+            self.estimator.add_visions(now_s, frames)
         localized = self.estimator.initialized
         pose = self.estimator.pose if localized else _UNKNOWN_POSE
         if not self._held and localized:

@@ -54,6 +54,7 @@ import bisect
 import enum
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import islice
 
@@ -313,6 +314,33 @@ class PoseEstimator:
 
     def add_vision(self, now_s: float, meas: VisionPose) -> VisionOutcome:
         """Fuse one vision frame at its capture time (or at ``now_s`` without latency compensation)."""
+        outcome, pending = self._add(now_s, meas, None)
+        if pending is not None:
+            self._live = self._carry(*pending, len(self._history))
+        return outcome
+
+    def add_visions(self, now_s: float, frames: Sequence[VisionPose]) -> list[VisionOutcome]:
+        """Fuse the frames of one tick (several cameras see a robot at once), in capture order.
+
+        Each is gated and fused as :meth:`add_vision` would, after the ones captured before it;
+        the ticks after them are re-predicted once for all, not once a frame.  Outcomes in the
+        order of ``frames``.
+        """
+        if len(frames) == 1:
+            return [self.add_vision(now_s, frames[0])]
+        order = sorted(range(len(frames)), key=lambda i: frames[i].t_capture_s)
+        outcomes: list[VisionOutcome | None] = [None] * len(frames)
+        pending: tuple[int, _State] | None = None
+        for i in order:
+            outcomes[i], pending = self._add(now_s, frames[i], pending)
+        if pending is not None:
+            self._live = self._carry(*pending, len(self._history))
+        return outcomes  # type: ignore[return-value]
+
+    def _add(self, now_s: float, meas: VisionPose, pending: tuple[int, _State] | None
+             ) -> tuple[VisionOutcome, tuple[int, _State] | None]:
+        """Gate and fuse one frame; ``pending`` (k, s): the ticks from k on are still to be re-predicted
+        from s, the state at tick k.  Returns the outcome and what is pending after it."""
         if self._p.latency_compensation:
             t_c = min(meas.t_capture_s, now_s)  # a frame from the future (clock skew) counts as now
         else:
@@ -321,14 +349,17 @@ class PoseEstimator:
         hist = self._history
         if t_c < self._earliest_s():
             self._too_late += 1
-            return VisionOutcome.TOO_LATE
+            return VisionOutcome.TOO_LATE, pending
         if not self._initialized:
-            self._seed(t_c, self._frame_state(frame))
+            self._seed(t_c, self._frame_state(frame))  # every later tick predicted afresh: nothing pending
             self._accept(t_c)
-            return VisionOutcome.INITIALIZED
+            return VisionOutcome.INITIALIZED, None
         if self._newest_capture_s is not None and t_c < self._newest_capture_s:
             self._out_of_order += 1
         j = bisect.bisect_right(hist, t_c, key=_tick_time) - 1
+        if pending is not None and j >= pending[0]:  # the frame's tick is among those still to re-predict
+            hist[j].state = self._carry(*pending, j)
+            pending = (j, hist[j].state)  # type: ignore[assignment]
         entry = hist[j]
         nxt = hist[j + 1] if j + 1 < len(hist) else None
         s = self._advance(entry.state, entry.t_s, entry.frames, nxt, new=frame)  # type: ignore[arg-type]
@@ -336,23 +367,29 @@ class PoseEstimator:
             seed = self._chained(t_c, frame)
             if seed is None:
                 self._outliers += 1
-                return VisionOutcome.OUTLIER
+                return VisionOutcome.OUTLIER, pending
             self._seed(t_c, seed)
             self._resets += 1
             self._accept(t_c)
-            return VisionOutcome.RESET
+            return VisionOutcome.RESET, None
         bisect.insort_right(entry.frames, frame, key=_frame_time)
-        for k in range(j + 1, len(hist)):  # re-predict every later tick from the corrected state
-            tick = hist[k]
+        self._accept(t_c)
+        return VisionOutcome.APPLIED, (j + 1, s)
+
+    def _carry(self, k: int, s: _State, end: int) -> _State:
+        """Re-predict ticks k .. end - 1 from s (the state at tick k): their states; returns tick end's (the
+        live state when ``end`` is past the newest tick)."""
+        hist = self._history
+        n = len(hist)
+        for i in range(k, end):  # re-predict every later tick from the corrected state
+            tick = hist[i]
             tick.state = s
-            nxt = hist[k + 1] if k + 1 < len(hist) else None
+            nxt = hist[i + 1] if i + 1 < n else None
             if nxt is not None and not tick.frames and nxt.t0_s == tick.t_s:
                 s = _odometry_step(s, nxt.dd_m, nxt.dh_rad, nxt.var_d, nxt.var_h)  # fast path: a whole tick, no frame
             else:
                 s = self._advance(s, tick.t_s, tick.frames, nxt)  # type: ignore[assignment]
-        self._live = s
-        self._accept(t_c)
-        return VisionOutcome.APPLIED
+        return s
 
     def reset(self, pose: Pose, now_s: float) -> None:
         """Re-seed at ``pose`` (held at ``now_s``) with the ``initial_sigma_*`` covariance."""

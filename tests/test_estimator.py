@@ -477,3 +477,28 @@ def test_the_vision_update_is_filterpys_ekf_update(x, y, h, a, var_m, var_rad, d
     assert d2 == pytest.approx(float((ekf.y.T @ ekf.SI @ ekf.y).item()), rel=1e-7, abs=1e-9)
     assert si == pytest.approx([ekf.SI[0, 0], ekf.SI[0, 1], ekf.SI[0, 2], ekf.SI[1, 1], ekf.SI[1, 2], ekf.SI[2, 2]],
                                rel=1e-7)
+
+
+@FAST
+@given(st.lists(st.tuples(st.floats(0.0, 0.038), st.floats(-0.002, 0.002), st.floats(-0.002, 0.002)),
+                min_size=2, max_size=4))
+def test_the_frames_of_one_tick_fused_together_are_the_frames_fused_one_by_one(frames):
+    # Several cameras see the robot at once: add_visions re-predicts the later ticks once for all of
+    # them; the estimate is the one of add_vision frame after frame, in capture order, to the last bit.
+    def run(together: bool) -> tuple:
+        robot = Unicycle(Pose(0.0, 0.0, 0.3))
+        est = PoseEstimator(PARAMS, ROBOT, initial=robot.pose)
+        for _ in range(30):  # 60 ms on an arc, so the frames land inside ticks of travel
+            est.predict(robot.t_s + DT, *robot.step(DT, 0.55, 0.8))
+        now = robot.t_s
+        meas = []
+        for back, dx, dy in frames:
+            true = robot.pose_at(now - 0.04 + back)
+            meas.append(VisionPose(now - 0.04 + back, true.x + dx, true.y + dy, true.h))
+        ordered = sorted(meas, key=lambda m: m.t_capture_s)
+        outcomes = est.add_visions(now, meas) if together else [est.add_vision(now, m) for m in ordered]
+        est.predict(robot.t_s + DT, *robot.step(DT, 0.55, 0.8))
+        return est.pose, est.covariance_entries, sorted(o.value for o in outcomes), est.stats
+    together = run(True)
+    assert "applied" in together[2]
+    assert together == run(False)
