@@ -173,7 +173,8 @@ _EXAMPLES = {
     "scrimmage": """examples:
   racbot scrimmage                               6 v 6, the example strategies, 120 s, then the summary
   racbot scrimmage --blue 2 --yellow 2 --duration 60 --view --json
-  racbot scrimmage --strategy-blue my_team.py --strategy-yellow examples/strategy_trivial.py""",
+  racbot scrimmage --strategy-blue my_team.py --strategy-yellow examples/strategy_trivial.py
+  racbot scrimmage --lockstep --seed 3 --json    the same match in simulated time, as fast as the CPU allows""",
     "scenario": """examples:
   racbot scenario                                the list
   racbot scenario fig3b-velocity --plot fig3b.png --json""",
