@@ -44,7 +44,7 @@ from typing import Any, Callable
 from racbot.client.api import World
 from racbot.client.game import Game
 from racbot.client.referee import BALL_SEEN_S, PLACE_AGAIN_S, PUBLISH_HZ, Placer, game_state
-from racbot.client.values import RobotRef, check_finite, check_timeout
+from racbot.client.values import RobotRef, check_kick, check_position, check_switch, check_velocity
 from racbot.server.config import DIVISIONS, ControllerConfig, default_config, flatten
 from racbot.server.controller import Controller, Snapshot
 from racbot.server.geometry import VisionPose
@@ -165,27 +165,20 @@ class SimRobot:
         return seq
 
     def send_velocity(self, v: float, angle: float, *, ttl: float = wire.DEFAULT_TTL_S) -> int:
-        check_finite(v=v, angle=angle)
-        check_timeout("ttl", ttl)
-        if ttl > wire.MAX_TTL_S:
-            raise ValueError(f"ttl must be at most {wire.MAX_TTL_S} s, got {ttl!r}")
+        check_velocity(v, angle, ttl)
         return self._send(lambda seq: SetVelocity(float(v), float(angle), seq=seq, ttl_s=float(ttl)))
 
     def send_position(self, x: float, y: float, h: float | None = None, *, v_max: float | None = None) -> int:
-        check_finite(x=x, y=y, h=h, v_max=v_max)
-        if v_max is not None and v_max <= 0:
-            raise ValueError(f"v_max must be > 0 m/s, got {v_max!r}")
+        check_position(x, y, h, v_max)
         return self._send(lambda seq: SetPosition(float(x), float(y), None if h is None else float(h),
                                                   None if v_max is None else float(v_max), seq=seq))
 
     def send_kick(self, speed: float, *, ttl: float = wire.DEFAULT_KICK_TTL_S) -> int:
-        check_finite(speed=speed)
-        check_timeout("ttl", ttl)
+        check_kick(speed, ttl)
         return self._send(lambda seq: Kick(float(speed), float(ttl), seq=seq))
 
     def send_dribble(self, on: bool = True) -> int:
-        if not isinstance(on, bool):
-            raise TypeError(f"on must be True or False, got {on!r}")
+        check_switch(on)
         return self._send(lambda seq: Dribble(on, seq=seq))
 
     def get_config(self, timeout: float = 0.0) -> dict[str, Any]:

@@ -23,8 +23,8 @@ from typing import TYPE_CHECKING, Any, Callable, Mapping
 import zenoh
 
 from racbot.wire import codec as wire
-from racbot.client.values import (ConfigRefused, Outcome, Registration, RobotRef, check_finite, check_timeout, log,
-                                  registered, safe_call)
+from racbot.client.values import (ConfigRefused, Outcome, Registration, RobotRef, check_kick, check_position,
+                                  check_switch, check_timeout, check_velocity, log, registered, safe_call)
 
 if TYPE_CHECKING:
     from racbot.client.api import Field
@@ -320,9 +320,7 @@ class Robot:
         anyone).  Stops this
         robot's velocity renewal.
         """
-        check_finite(x=x, y=y, h=h, v_max=v_max)
-        if v_max is not None and v_max <= 0:
-            raise ValueError(f"v_max must be > 0 m/s, got {v_max!r}")
+        check_position(x, y, h, v_max)
         check_timeout("timeout", timeout)
         self._stop_renewal("setPosition", join=True)
         seq = self.field.next_seq()
@@ -342,10 +340,7 @@ class Robot:
         the renewed one in place: one send, no thread stopped or started (a
         strategy may call it every frame).
         """
-        check_finite(v=v, angle=angle)
-        check_timeout("ttl", ttl)
-        if ttl > wire.MAX_TTL_S:
-            raise ValueError(f"ttl must be at most {wire.MAX_TTL_S} s, got {ttl!r}")
+        check_velocity(v, angle, ttl)
         with self._lock:
             running = self._renewal
         if renew and running is not None and running.running and running.ttl_s == float(ttl):
@@ -388,29 +383,22 @@ class Robot:
         For a strategy that sends every vision frame: each send replaces the
         robot's running command; stop sending and it brakes after ``ttl``.
         """
-        check_finite(v=v, angle=angle)
-        check_timeout("ttl", ttl)
-        if ttl > wire.MAX_TTL_S:
-            raise ValueError(f"ttl must be at most {wire.MAX_TTL_S} s, got {ttl!r}")
+        check_velocity(v, angle, ttl)
         return self._stream("setVelocity", lambda seq: wire.encode_set_velocity(v, angle, seq=seq, ttl=ttl))
 
     def send_position(self, x: float, y: float, h: float | None = None, *, v_max: float | None = None) -> int:
         """Send a setPosition without waiting for the answer; returns its seq (see :meth:`send_velocity`)."""
-        check_finite(x=x, y=y, h=h, v_max=v_max)
-        if v_max is not None and v_max <= 0:
-            raise ValueError(f"v_max must be > 0 m/s, got {v_max!r}")
+        check_position(x, y, h, v_max)
         return self._stream("setPosition", lambda seq: wire.encode_set_position(x, y, h, seq=seq, v_max=v_max))
 
     def send_kick(self, speed: float, *, ttl: float = wire.DEFAULT_KICK_TTL_S) -> int:
         """Arm the kicker without waiting for the answer; returns its seq (see :meth:`kick`)."""
-        check_finite(speed=speed)
-        check_timeout("ttl", ttl)
+        check_kick(speed, ttl)
         return self._stream("kick", lambda seq: wire.encode_kick(speed, seq=seq, ttl=ttl))
 
     def send_dribble(self, on: bool = True) -> int:
         """Switch the dribbler on (or off) without waiting for the answer; returns its seq (see :meth:`dribble`)."""
-        if not isinstance(on, bool):
-            raise TypeError(f"on must be True or False, got {on!r}")
+        check_switch(on)
         return self._stream("dribble", lambda seq: wire.encode_dribble(on, seq=seq))
 
     @property
@@ -449,15 +437,13 @@ class Robot:
         first; a halt or a fault disarms it.  Returns the robot's answer; the
         motion the robot is carrying out goes on.
         """
-        check_finite(speed=speed)
-        check_timeout("ttl", ttl)
+        check_kick(speed, ttl)
         seq = self.field.next_seq()
         return self._exchange("kick", seq, wire.encode_kick(speed, seq=seq, ttl=ttl))
 
     def dribble(self, on: bool = True) -> Outcome:
         """Switch the dribbler on (or off); a halt or a fault switches it off.  Returns the robot's answer."""
-        if not isinstance(on, bool):
-            raise TypeError(f"on must be True or False, got {on!r}")
+        check_switch(on)
         seq = self.field.next_seq()
         return self._exchange("dribble", seq, wire.encode_dribble(on, seq=seq))
 

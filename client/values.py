@@ -155,6 +155,31 @@ def check_timeout(name: str, value: float) -> float:
     return float(value)
 
 
+# The arguments of each command, checked the same wherever it is sent from (client.robot, client.match).
+
+def check_velocity(v: float, angle: float, ttl: float) -> None:
+    check_finite(v=v, angle=angle)
+    check_timeout("ttl", ttl)
+    if ttl > wire.MAX_TTL_S:
+        raise ValueError(f"ttl must be at most {wire.MAX_TTL_S} s, got {ttl!r}")
+
+
+def check_position(x: float, y: float, h: float | None, v_max: float | None) -> None:
+    check_finite(x=x, y=y, h=h, v_max=v_max)
+    if v_max is not None and v_max <= 0:
+        raise ValueError(f"v_max must be > 0 m/s, got {v_max!r}")
+
+
+def check_kick(speed: float, ttl: float) -> None:
+    check_finite(speed=speed)
+    check_timeout("ttl", ttl)
+
+
+def check_switch(on: bool) -> None:
+    if not isinstance(on, bool):
+        raise TypeError(f"on must be True or False, got {on!r}")
+
+
 def jsonable(value: Any) -> Any:
     """``value`` as JSON can hold it: non-finite floats as null, tuples as lists, keys as strings."""
     if isinstance(value, float) and not math.isfinite(value):

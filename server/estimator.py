@@ -60,7 +60,7 @@ from itertools import islice
 
 import numpy as np
 
-from racbot.server.geometry import Pose, StateIndex, VisionPose, wrap_angle
+from racbot.server.geometry import Pose, VisionPose, wrap_angle
 from racbot.server.config import EstimatorParams, RobotParams
 
 # A filter state as plain floats, for speed at 500 Hz:
