@@ -262,6 +262,9 @@ def add_referee_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--manual", action="store_true",
                    help="do not start the game: HALT until a person's command (racbot send referee ...)")
     p.add_argument("--json", action="store_true", help="print the summary at the end as one JSON object")
+    p.add_argument("--hold-at-end", action="store_true",
+                   help="when the game is over, keep its final HALT in force until this process is stopped "
+                        "(by default the referee then ends, and robots obey no referee again)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -282,7 +285,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         thread.start()
         while thread.is_alive() and not node.stop.is_set():
-            if game.stage == "POST_GAME" and game.command == "HALT":
+            if game.stage == "POST_GAME" and game.command == "HALT" and not args.hold_at_end:
                 break
             thread.join(0.2)
     except KeyboardInterrupt:

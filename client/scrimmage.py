@@ -329,9 +329,11 @@ def main(args: argparse.Namespace) -> int:
             children.append(_Child("viewer", ["view", "--connect", endpoint, "--division", args.division, *port,
                                               *role("referee")],
                                    "viewer: "))
+        # The referee holds the final HALT until the strategies have ended: a referee that ends frees the
+        # robots (they obey no referee again), and a strategy still running then would drive them.
         referee = _Child("referee", ["referee", "--connect", endpoint, "--duration", str(args.duration),
                                      "--kickoff-wait", str(args.kickoff_wait), "--division", args.division,
-                                     "--json", *role("referee")], "referee: ")
+                                     "--json", "--hold-at-end", *role("referee")], "referee: ")
         referee.may_end = True
         children.append(referee)
         for team, module in (("blue", args.strategy_blue), ("yellow", args.strategy_yellow)):
@@ -350,6 +352,8 @@ def main(args: argparse.Namespace) -> int:
         while not stop.is_set() and referee.proc.poll() is None and time.monotonic() < end_by:
             if any(c.died for c in children):
                 break
+            if monitor.game is not None and monitor.game.stage == "POST_GAME" and monitor.game.command == "HALT":
+                break  # the game is over
             stop.wait(0.5)
             if time.monotonic() - last_report > 10.0 and monitor.game is not None:
                 g = monitor.game

@@ -157,3 +157,40 @@ def test_a_kickoff_waits_for_a_robot_sent_elsewhere_and_the_referee_sends_it_bac
         time.sleep(0.02)
     x, y, _ = watch.truth["blue/0"]["pose"]
     assert math.hypot(x - place[0], y - place[1]) < 0.12, (x, y, place)  # started with every robot in place
+
+
+def test_a_referee_holding_the_end_keeps_the_final_halt_until_stopped_and_its_robots_refuse_motion():
+    # racbot scrimmage runs the referee so: a referee that ends frees the robots (they obey no referee
+    # again), and a strategy still running would then drive them after the final HALT (seen: 1.1 m/s).
+    net = Network(ROBOTS, per_team=True)
+    watch = Watch(net.endpoint)
+    referee = Process(["referee", "--connect", net.endpoint, "--duration", "1", "--kickoff-wait", "1",
+                       "--hold-at-end"], "referee: the game starts")
+    field = None
+    try:
+        referee.wait_ready()
+        field = Field(connect=net.endpoint)
+        deadline = time.monotonic() + 4 * TIMEOUT_S
+        while (state := field.game()) is None or (state.stage, state.command) != ("POST_GAME", "HALT"):
+            assert time.monotonic() < deadline and referee.proc.poll() is None, (state, referee.lines[-5:])
+            time.sleep(0.05)
+        _all_rule(watch, "halt")
+        counter = state.counter
+        watch.put("racbot/robot/blue/0/cmd/setVelocity", msgpack.packb({"v": 1.0, "angle": 0.0, "seq": 21}))
+        assert "HALT is in force" in watch.event("blue/0", "rejected", seq=21)["reason"]
+        # Still there, still HALT, well after the game ended (a fresh state, the same command).
+        fresh = field.game()
+        while (fresh := field.game()) is not None and fresh.t < state.t + 1.5:
+            assert referee.proc.poll() is None, referee.lines[-5:]
+            time.sleep(0.05)
+        assert fresh is not None and fresh.command == "HALT" and fresh.counter == counter
+        assert referee.proc.poll() is None
+        referee.proc.send_signal(signal.SIGINT)
+        assert referee.proc.wait(TIMEOUT_S) == 0
+        _all_rule(watch, "none")  # ended cleanly: the robots obey no referee again
+    finally:
+        if field is not None:
+            field.close()
+        referee.stop()
+        watch.close()
+        net.close()
