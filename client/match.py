@@ -44,7 +44,7 @@ from typing import Any, Callable
 from racbot.client.api import World
 from racbot.client.game import Game
 from racbot.client.referee import BALL_SEEN_S, PLACE_AGAIN_S, PUBLISH_HZ, Placer, game_state
-from racbot.client.values import RobotRef, check_kick, check_position, check_switch, check_velocity
+from racbot.client.values import Named, RobotRef, check_kick, check_position, check_switch, check_velocity
 from racbot.server.config import DIVISIONS, ControllerConfig, default_config, flatten
 from racbot.server.controller import Controller, Snapshot
 from racbot.server.geometry import VisionPose
@@ -108,7 +108,7 @@ def _waits(name: str) -> Callable[..., Any]:
     return refuse
 
 
-class SimRobot:
+class SimRobot(Named):
     """One robot as a strategy sees it in a lockstep match (the streaming half of ``client.robot.Robot``)."""
 
     set_position = _waits("set_position")
@@ -129,17 +129,6 @@ class SimRobot:
         self._state: wire.State | None = None
         self.kicker_on = False  # the kicker armed or the dribbler on at the latest tick
         self.ticks = self.accepted = self.rejected = self.tick_errors = 0
-
-    def __repr__(self) -> str:
-        return f"SimRobot({str(self.ref)!r})"
-
-    @property
-    def team(self) -> str:
-        return self.ref.team
-
-    @property
-    def id(self) -> int:
-        return self.ref.id
 
     @property
     def state(self) -> wire.State | None:

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any, Callable, Mapping
 import zenoh
 
 from racbot.wire import codec as wire
-from racbot.client.values import (ConfigRefused, Outcome, Registration, RobotRef, check_kick, check_position,
+from racbot.client.values import (ConfigRefused, Named, Outcome, Registration, RobotRef, check_kick, check_position,
                                   check_switch, check_timeout, check_velocity, log, registered, safe_call)
 
 if TYPE_CHECKING:
@@ -128,7 +128,7 @@ class _Renewal:
                 log.exception("%s: velocity renewal failed", robot.ref)
 
 
-class Robot:
+class Robot(Named):
     """One robot: commands, its latest state, its events and its run-time config.
 
     Get one from :meth:`Field.robot`.  Commands block until the robot answers
@@ -151,17 +151,6 @@ class Robot:
         keys, session = field.keys, field._session
         self._event_sub = session.declare_subscriber(keys.event(ref.team, ref.id), self._on_event_sample)
         self._state_sub = session.declare_subscriber(keys.state(ref.team, ref.id), self._on_state_sample)
-
-    def __repr__(self) -> str:
-        return f"Robot({str(self.ref)!r})"
-
-    @property
-    def team(self) -> str:
-        return self.ref.team
-
-    @property
-    def id(self) -> int:
-        return self.ref.id
 
     def _close(self) -> None:
         self._stop_renewal("field closed", join=True)

@@ -80,6 +80,23 @@ class RobotRef(NamedTuple):
         return cls(team, int(rid))
 
 
+class Named:
+    """A robot handle's name: ``ref`` (a :class:`RobotRef`), its ``team`` and ``id``, and its repr."""
+
+    ref: RobotRef
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({str(self.ref)!r})"
+
+    @property
+    def team(self) -> str:
+        return self.ref.team
+
+    @property
+    def id(self) -> int:
+        return self.ref.id
+
+
 class Registration:
     """A callback given to an ``on_*`` method: :meth:`remove` stops it (idempotent).
 

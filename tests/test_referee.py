@@ -7,6 +7,7 @@ states, watched from protocol.md alone (raw Zenoh + msgpack).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import signal
 import subprocess
@@ -23,11 +24,12 @@ ROBOTS = [("blue", 0), ("yellow", 0)]
 STOP_SPEED = 1.5
 
 
-@pytest.fixture
-def game():
+@contextlib.contextmanager
+def _field_with_referee(args: list[str], ready: str):
+    """The robots' field, a watch on it, ``racbot referee ARGS`` and a client; every one ended after."""
     net = Network(ROBOTS, per_team=True)
     watch = Watch(net.endpoint)
-    referee = Process(["referee", "--manual", "--connect", net.endpoint], "referee: waiting for a command")
+    referee = Process(["referee", *args, "--connect", net.endpoint], ready)
     field = None
     try:
         referee.wait_ready()
@@ -39,6 +41,12 @@ def game():
         referee.stop()
         watch.close()
         net.close()
+
+
+@pytest.fixture
+def game():
+    with _field_with_referee(["--manual"], "referee: waiting for a command") as parts:
+        yield parts
 
 
 def _rule(watch: Watch, robot: str) -> str | None:
@@ -162,14 +170,8 @@ def test_a_kickoff_waits_for_a_robot_sent_elsewhere_and_the_referee_sends_it_bac
 def test_a_referee_holding_the_end_keeps_the_final_halt_until_stopped_and_its_robots_refuse_motion():
     # racbot scrimmage runs the referee so: a referee that ends frees the robots (they obey no referee
     # again), and a strategy still running would then drive them after the final HALT (seen: 1.1 m/s).
-    net = Network(ROBOTS, per_team=True)
-    watch = Watch(net.endpoint)
-    referee = Process(["referee", "--connect", net.endpoint, "--duration", "1", "--kickoff-wait", "1",
-                       "--hold-at-end"], "referee: the game starts")
-    field = None
-    try:
-        referee.wait_ready()
-        field = Field(connect=net.endpoint)
+    with _field_with_referee(["--duration", "1", "--kickoff-wait", "1", "--hold-at-end"],
+                             "referee: the game starts") as (net, watch, referee, field):
         deadline = time.monotonic() + 4 * TIMEOUT_S
         while (state := field.game()) is None or (state.stage, state.command) != ("POST_GAME", "HALT"):
             assert time.monotonic() < deadline and referee.proc.poll() is None, (state, referee.lines[-5:])
@@ -179,7 +181,6 @@ def test_a_referee_holding_the_end_keeps_the_final_halt_until_stopped_and_its_ro
         watch.put("racbot/robot/blue/0/cmd/setVelocity", msgpack.packb({"v": 1.0, "angle": 0.0, "seq": 21}))
         assert "HALT is in force" in watch.event("blue/0", "rejected", seq=21)["reason"]
         # Still there, still HALT, well after the game ended (a fresh state, the same command).
-        fresh = field.game()
         while (fresh := field.game()) is not None and fresh.t < state.t + 1.5:
             assert referee.proc.poll() is None, referee.lines[-5:]
             time.sleep(0.05)
@@ -188,9 +189,3 @@ def test_a_referee_holding_the_end_keeps_the_final_halt_until_stopped_and_its_ro
         referee.proc.send_signal(signal.SIGINT)
         assert referee.proc.wait(TIMEOUT_S) == 0
         _all_rule(watch, "none")  # ended cleanly: the robots obey no referee again
-    finally:
-        if field is not None:
-            field.close()
-        referee.stop()
-        watch.close()
-        net.close()
