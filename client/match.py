@@ -18,7 +18,7 @@ lockstep equivalent of :class:`racbot.client.api.Field`:
 
 - ``world()``, ``robot(team, id)``, ``robots()``, ``game()`` as on a network;
 - a robot's ``state``, ``send_velocity``, ``send_position``, ``send_kick``,
-  ``send_dribble`` (each returns its seq; the robot takes it at its first
+  ``send_dribble``, ``send_halt`` (each returns its seq; the robot takes it at its first
   tick ``command_latency_s`` later and answers it then), ``get_config()``
   (answered at once);
 - the calls that wait for an answer (``set_position``, ``halt``, ``kick``,
@@ -53,7 +53,7 @@ from racbot.sim.camera import CameraParams
 from racbot.sim.contact import BallParams
 from racbot.sim.field import FieldSim
 from racbot.wire import codec as wire
-from racbot.wire.commands import CommandError, Command, Dribble, Kick, SetPosition, SetVelocity, game_rule
+from racbot.wire.commands import CommandError, Command, Dribble, Halt, Kick, SetPosition, SetVelocity, game_rule
 
 STATE_RATE_HZ = 50.0       # a robot's state, as a robot process publishes it
 COMMAND_LATENCY_S = 0.001  # a command reaches its robot's first tick this long after it was sent
@@ -165,6 +165,9 @@ class SimRobot(Named):
     def send_kick(self, speed: float, *, ttl: float = wire.DEFAULT_KICK_TTL_S) -> int:
         check_kick(speed, ttl)
         return self._send(lambda seq: Kick(float(speed), float(ttl), seq=seq))
+
+    def send_halt(self) -> int:
+        return self._send(lambda seq: Halt(seq=seq))
 
     def send_dribble(self, on: bool = True) -> int:
         check_switch(on)

@@ -385,6 +385,10 @@ class Robot(Named):
         check_kick(speed, ttl)
         return self._stream("kick", lambda seq: wire.encode_kick(speed, seq=seq, ttl=ttl))
 
+    def send_halt(self) -> int:
+        """Halt without waiting for the answer; returns its seq (see :meth:`halt`; it stops this robot's renewal)."""
+        return self._stream("halt", lambda seq: wire.encode_halt(seq))
+
     def send_dribble(self, on: bool = True) -> int:
         """Switch the dribbler on (or off) without waiting for the answer; returns its seq (see :meth:`dribble`)."""
         check_switch(on)

@@ -7,7 +7,7 @@ with one function::
 
 ``play`` commands its team's robots through the client library (``field.world()``
 each frame, ``Robot.send_velocity`` / ``send_position`` / ``send_kick`` /
-``send_dribble``) and returns once ``stop`` is set.  ``racbot scrimmage`` runs
+``send_dribble`` / ``send_halt``) and returns once ``stop`` is set.  ``racbot scrimmage`` runs
 one a team; ``examples/strategy_team.py`` and ``examples/strategy_trivial.py``
 are two.
 

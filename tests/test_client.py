@@ -316,6 +316,17 @@ def test_a_new_vector_streamed_to_a_renewing_robot_replaces_it_in_place(fake: Fa
     assert not robot.renewing
 
 
+def test_a_streamed_halt_and_dribble_reach_the_robot_without_waiting_and_the_halt_ends_the_renewal(
+        fake: FakeField, field: Field) -> None:
+    robot = field.robot("blue", 0)
+    assert robot.set_velocity(0.5, 0.0, ttl=0.3).accepted and robot.renewing
+    dribble, halt = robot.send_dribble(True), robot.send_halt()
+    assert not robot.renewing  # a halt ends the velocity renewal at once, as halt() does
+    fake.blue.wait_for(lambda: halt in [cmd.seq for cmd in fake.blue.commands("halt")]
+                       and dribble in [cmd.seq for cmd in fake.blue.commands("dribble")])
+    assert [cmd.on for cmd in fake.blue.commands("dribble") if cmd.seq == dribble] == [True]
+
+
 def test_renewal_stops_when_another_sender_takes_over(fake: FakeField, field: Field) -> None:
     robot = field.robot("blue", 0)
     took_over = threading.Event()

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from racbot.client.match import LockstepError, Match
+from racbot.client.values import RobotRef
 from racbot.client.strategy import load_strategy, stepper
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -157,3 +158,29 @@ def test_a_match_whose_worker_dies_ends_with_a_summary_that_says_so():
     summary = match.run()
     assert summary["died"] == ["lockstep worker"] and summary["processes_died"] == 1
     assert "worker" in (match.failure or "") and summary["simulated_s"] < 2.0
+
+
+class _HaltsItsRobot:
+    rate_hz = 10.0
+
+    def __init__(self, field, team):
+        self.field, self.team, self.steps = field, team, 0
+
+    def step(self, world):
+        self.steps += 1
+        robot = self.field.robot(self.team, 0)
+        if self.steps == 2:
+            robot.send_velocity(1.0, 0.0, ttl=2.0)
+        elif self.steps == 8:
+            robot.send_halt()
+
+
+def test_a_strategy_halts_its_robot_with_send_halt_in_a_lockstep_match():
+    match = Match(1, 1, _HaltsItsRobot, TRIVIAL, duration_s=3.0, seed=0)
+    modes = []
+    match.run(progress=lambda t: modes.append((t, match.robots[RobotRef("blue", 0)].state)))
+    # Sent at 0.7 s into a 1 m/s setVelocity of 2 s; at 1 s (before the referee's kickoff sends the robots to
+    # their places) the robot has braked and holds.
+    at_one = next(st for t, st in modes if t >= 1.0)
+    assert at_one is not None and at_one.mode in ("halting", "halted"), modes
+    assert "send_halt" in str(pytest.raises(LockstepError, match.field.robot("blue", 0).halt).value)
