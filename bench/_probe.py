@@ -115,9 +115,10 @@ class Fleet:
     """
 
     def __init__(self, robots: Sequence[tuple[str, int]], per_team: bool = False,
-                 extra_args: Sequence[str] = ()) -> None:
+                 extra_args: Sequence[str] = (), robot_args: Sequence[str] = ()) -> None:
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         extra = list(extra_args)  # given to the field and every robot process (e.g. --nice 0)
+        robot_extra = [*extra, *robot_args]  # ... and to the robot processes only
         self.processes: list[Process] = []
         self.robots: dict[str, Process] = {}
         spec = ",".join(f"{team}:{rid}" for team, rid in robots)
@@ -127,14 +128,15 @@ class Fleet:
             if per_team:
                 teams = {team: [rid for t, rid in robots if t == team] for team, _ in robots}
                 procs = {team: self._start(["robot", "--team", team, "--id", ",".join(map(str, ids)),
-                                            "--connect", self.endpoint, *extra], "drive field")
+                                            "--connect", self.endpoint, *robot_extra], "drive field")
                          for team, ids in teams.items()}
                 for team, rid in robots:
                     self.robots[f"{team}/{rid}"] = procs[team]
             else:
                 for team, rid in robots:
                     self.robots[f"{team}/{rid}"] = self._start(
-                        ["robot", "--team", team, "--id", str(rid), "--connect", self.endpoint, *extra], "drive field")
+                        ["robot", "--team", team, "--id", str(rid), "--connect", self.endpoint, *robot_extra],
+                        "drive field")
             for proc in set(self.robots.values()):
                 proc.wait_ready()
         except BaseException:

@@ -81,12 +81,19 @@ def workload(probe: Probe, names: Sequence[str], stop: threading.Event) -> int:
     return sent
 
 
-def measure(n: int, per_team: bool, seconds: float, nice: int | None = None, busy: int = 0) -> dict:
+# --layouts: (one process a team, the robot processes' own arguments, the table's name)
+LAYOUTS = {"robot": (False, (), "a process a robot"),
+           "team": (True, (), "a process a team"),
+           "team-own-keys": (True, ("--drive-keys", "robot"), "a team, own keys")}
+
+
+def measure(n: int, layout_name: str, seconds: float, nice: int | None = None, busy: int = 0) -> dict:
     robots = fleet_of(n)
     names = [f"{t}/{i}" for t, i in robots]
-    layout = "a process a team" if per_team else "a process a robot"
+    per_team, robot_args, layout = LAYOUTS[layout_name]
     log("scale", f"{n} robots, {layout}, niceness {'default' if nice is None else nice}, {busy} busy loops: starting")
-    fleet = Fleet(robots, per_team=per_team, extra_args=[] if nice is None else ["--nice", str(nice)])
+    fleet = Fleet(robots, per_team=per_team, extra_args=[] if nice is None else ["--nice", str(nice)],
+                  robot_args=robot_args)
     probe = None
     hogs: list[subprocess.Popen] = []
     try:
@@ -160,6 +167,10 @@ def print_table(rows: Sequence[dict], out=sys.stdout) -> None:
             b = by[n, layout, nice, busy]
             print(f"{n} robots, niceness {nice}, {busy} busy: a process a team uses "
                   f"{b['robot_cores'] / a['robot_cores']:.2f}x the robot CPU of a process a robot", file=out)
+        if layout == "a process a team" and (a := by.get((n, "a team, own keys", nice, busy))):
+            b = by[n, layout, nice, busy]
+            print(f"{n} robots, niceness {nice}, {busy} busy: one bus a team uses {b['robot_cores'] / a['robot_cores']:.2f}x "
+                  f"the robot CPU and {b['field_cores'] / a['field_cores']:.2f}x the field CPU of own keys", file=out)
         if nice == 0 and (a := next((r for k, r in by.items() if k[:2] == (n, layout) and k[3] == busy
                                      and k[2] not in (0, "default")), None)):
             b = by[n, layout, nice, busy]
@@ -172,20 +183,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", default="6,12", help="fleet sizes, comma-separated (default 6,12)")
     p.add_argument("--seconds", type=float, default=20.0, help="measured window per run (default 20)")
-    p.add_argument("--layouts", default="robot,team", help="robot (a process a robot), team (a process a team) "
-                                                            "or both (default robot,team)")
+    p.add_argument("--layouts", default="robot,team", help="robot (a process a robot), team (a process a team, "
+                   "its robots on one bus: one Torques a tick), team-own-keys (a process a team, each robot on its "
+                   "own torque and encoder keys), comma-separated (default robot,team)")
     p.add_argument("--nice", default=None, help="niceness of the field and robots, comma-separated, "
                                                 "e.g. -10,0 (default: theirs)")
     p.add_argument("--busy", type=int, default=0, help="busy loops beside the fleet through the window (default 0)")
     p.add_argument("--json", metavar="FILE", help="also write the figures here")
     args = p.parse_args(argv)
     nices = [None] if args.nice is None else [int(x) for x in args.nice.split(",")]
-    layouts = [{"robot": False, "team": True}[x.strip()] for x in args.layouts.split(",")]
+    layouts = [x.strip() for x in args.layouts.split(",")]
+    unknown = [x for x in layouts if x not in LAYOUTS]
+    if unknown:
+        p.error(f"unknown layout {unknown[0]!r}: choose from {', '.join(LAYOUTS)}")
     rows = []
     for n in (int(x) for x in args.robots.split(",")):
-        for per_team in layouts:
+        for layout in layouts:
             for nice in nices:
-                rows.append(measure(n, per_team, args.seconds, nice, args.busy))
+                rows.append(measure(n, layout, args.seconds, nice, args.busy))
                 print_table(rows[-1:], out=sys.stderr)
     print_table(rows)
     if args.json:

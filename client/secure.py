@@ -88,7 +88,8 @@ def _rule(rule_id: str, messages: Iterable[str], key_exprs: Iterable[str], flows
 
 def _robot_keys(keys: Keys, team: str, rid: int | str) -> dict[str, list[str]]:
     base = f"{keys.prefix}/robot/{team}/{rid}"
-    return {"put": [f"{base}/state", f"{base}/event", f"{keys.prefix}/sim/{team}/{rid}/torque"],
+    bus = [f"{keys.prefix}/sim/{team}/torques"] if rid == "*" else []  # a team's host drives its robots as one
+    return {"put": [f"{base}/state", f"{base}/event", f"{keys.prefix}/sim/{team}/{rid}/torque", *bus],
             "token": [f"{base}/alive"], "config": [f"{base}/config"]}
 
 
@@ -108,7 +109,7 @@ def access_control(keys: Keys, robots: Iterable[tuple[str, int]], team_routers: 
         # The field's routers trust each other: each has already checked its own sessions.  A team's
         # router is trusted with its team's rights only (the team runs it).
         _rule("mesh", _EVERY_MESSAGE, [f"{p}/**"]),
-        _rule("field", ("put",), [f"{p}/vision/**", f"{p}/sim/*/*/encoder", f"{p}/sim/*/*/truth",
+        _rule("field", ("put",), [f"{p}/vision/**", f"{p}/sim/*/*/encoder", f"{p}/sim/*/encoders", f"{p}/sim/*/*/truth",
                                   f"{p}/sim/ball/truth"]),
         _rule("field-token", ("liveliness_token",), [f"{p}/sim/alive"]),
         _rule("referee", ("put",), [f"{p}/cmd/**", f"{p}/team/*/cmd/**", f"{p}/robot/*/*/cmd/**", f"{p}/referee",

@@ -2,7 +2,9 @@
 
 Torques go out on ``sim/<team>/<id>/torque``; encoder counts come back on
 ``sim/<team>/<id>/encoder``, stamped with the field's clock and mapped onto
-the robot's (:mod:`racbot.server.timebase`).  See :mod:`racbot.server.drive`
+the robot's (:mod:`racbot.server.timebase`).  A process hosting several robots
+of a team drives them all through one :class:`TeamDrive`: ``sim/<team>/torques``
+out, ``sim/<team>/encoders`` in, one message a tick each way.  See :mod:`racbot.server.drive`
 for the interface.
 """
 
@@ -78,3 +80,101 @@ class FieldDrive:
     def close(self) -> None:
         self._sub.undeclare()
         self._pub.undeclare()
+
+
+class TeamDrive:
+    """The wheels of several robots of one team in a ``racbot field`` process, as one bus.
+
+    The field sends every robot of the team in one Encoders a wake
+    (``sim/<team>/encoders``); the robots' torques go out together in one Torques a
+    tick (``sim/<team>/torques``), when the host calls :meth:`flush` after ticking
+    them all.  :meth:`drive` gives each robot its own :class:`Drive`.  A message
+    put costs tens of µs whatever its size: one a tick instead of one a robot.
+    """
+
+    def __init__(self, session: zenoh.Session, keys: wire.Keys, team: str) -> None:
+        self.team = team
+        self._latest: tuple[bytes, float] | None = None
+        self._clock = RemoteClock(_ENCODER_CLOCK_WINDOW_S)
+        self._members: dict[int, _TeamMember] = {}
+        self._pending: dict[int, wire.Torque] = {}
+        self.bad_payloads = 0
+        self._wall_minus_mono = time.time() - time.monotonic()
+        self.received = threading.Event()
+        self._pub = stream_publisher(session, keys.sim_torques(team), realtime=True)
+        self._sub = session.declare_subscriber(keys.sim_encoders(team), self._on_encoders)
+
+    def drive(self, robot_id: int, hold_s: float | None = None) -> "_TeamMember":
+        """Robot ``robot_id``'s drive on this bus (one a robot)."""
+        if robot_id in self._members:
+            raise ValueError(f"robot {self.team}/{robot_id} already has a drive on this bus")
+        member = self._members[robot_id] = _TeamMember(self, robot_id, hold_s)
+        return member
+
+    def _on_encoders(self, sample: zenoh.Sample) -> None:
+        self._latest = (sample.payload.to_bytes(), time.monotonic())
+        self.received.set()
+
+    def _read(self) -> None:
+        """Decode the newest bundle, once, into each member's reading."""
+        latest, self._latest = self._latest, None
+        if latest is None:
+            return
+        raw, received_s = latest
+        try:
+            bundle = wire.Encoders.decode(raw)
+        except wire.DecodeError:
+            self.bad_payloads += 1
+            return
+        self._clock.observe(bundle.t, received_s)
+        local_t = self._clock.to_local(bundle.t)
+        offset = self._wall_minus_mono
+        for rid, enc in bundle.robots:
+            member = self._members.get(rid)
+            if member is not None:
+                torque_t = None if enc.torque_t is None else enc.torque_t - offset
+                member._reading = EncoderReading(local_t, enc.left, enc.right, enc.kicked, torque_t)
+                member.last_data_s = received_s
+
+    def _write(self, robot_id: int, torque: wire.Torque) -> None:
+        self._pending[robot_id] = torque
+
+    def flush(self) -> None:
+        """Send the torques written since the last flush, in one Torques."""
+        if not self._pending:
+            return
+        pending, self._pending = self._pending, {}
+        self._wall_minus_mono = time.time() - time.monotonic()
+        self._pub.put(wire.Torques(tuple(pending.items())).encode())
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self._pub.undeclare()
+
+
+class _TeamMember:
+    """One robot's :class:`Drive` on a :class:`TeamDrive`."""
+
+    def __init__(self, bus: TeamDrive, robot_id: int, hold_s: float | None) -> None:
+        self._bus, self.id, self.hold_s = bus, robot_id, hold_s
+        self._reading: EncoderReading | None = None
+        self.last_data_s: float | None = None
+
+    @property
+    def bad_payloads(self) -> int:
+        return self._bus.bad_payloads
+
+    def read(self, now_s: float) -> EncoderReading | None:
+        self._bus._read()
+        return self._reading
+
+    def write(self, now_s: float, torque_left_nm: float, torque_right_nm: float, brake: bool = False,
+              kick: tuple[int, float] | None = None, dribble: bool = False) -> None:
+        self._bus._write(self.id, wire.Torque(time.time(), torque_left_nm, torque_right_nm, brake=brake,
+                                              hold=self.hold_s, kick=kick, dribble=dribble))
+
+    def vision(self, now_s: float) -> list[VisionPose]:
+        return []
+
+    def close(self) -> None:
+        self._bus._members.pop(self.id, None)

@@ -63,7 +63,7 @@ from racbot.server.config import (DIVISIONS, ConfigError, ControllerConfig, defa
                                   with_changes)
 from racbot.server.controller import COMMAND_NAMES, Controller, ControllerEvent, Mode, Snapshot, TickResult
 from racbot.server.drive import Drive
-from racbot.server.field_drive import FieldDrive
+from racbot.server.field_drive import FieldDrive, TeamDrive
 from racbot.server.loop import RealTimeLoop, add_nice_arg, run_ahead
 from racbot.server.timebase import RemoteClock
 
@@ -186,6 +186,16 @@ class RobotHost:
         self.referee: tuple[str, float] | None = None
         self.bad_referee = 0
         self._referee_sub = self.session.declare_subscriber(self.keys.referee(), self._on_referee)
+        self.buses: list[TeamDrive] = []  # drives shared by several robots: flushed once a tick
+
+    def team_drive(self, team: str) -> TeamDrive:
+        """The one bus (:class:`TeamDrive`) this process drives ``team``'s robots on a field through."""
+        for bus in self.buses:
+            if bus.team == team:
+                return bus
+        bus = TeamDrive(self.session, self.keys, team)
+        self.buses.append(bus)
+        return bus
 
     def check_unique(self, robots: list[tuple[str, int]]) -> None:
         """Refuse to be a second process for any of ``robots``: someone holding its token answers."""
@@ -270,6 +280,14 @@ class RobotHost:
             except Exception as exc:  # _tick faults its own robot; this is the last net for the others
                 print(f"robot {robot.team}/{robot.id}: tick failed outside the control step: {exc!r}",
                       file=sys.stderr)
+        self._flush()
+
+    def _flush(self) -> None:
+        for bus in self.buses:
+            try:
+                bus.flush()
+            except Exception as exc:  # a put that fails (a session closing) must not stop the loop
+                print(f"robots: torques for {bus.team} not sent: {exc!r}", file=sys.stderr)
 
     def run(self) -> None:
         """Run until ``stop`` is set, then brake every robot, publish a last state each and leave."""
@@ -285,6 +303,7 @@ class RobotHost:
             pause.wait(self.loop.period_s)
         for robot in self.robots:
             robot._last_words()
+        self._flush()
 
     def close(self) -> None:
         for robot in self.robots:
@@ -294,6 +313,8 @@ class RobotHost:
         self.outbox.close()
         for robot in self.robots:
             robot._close_outputs()
+        for bus in self.buses:
+            bus.close()
         self.loop.wake.close()
         if self._own_session:
             self.session.close()
@@ -717,6 +738,10 @@ def add_robot_args(p: argparse.ArgumentParser) -> None:
                    help=f"robot id 0-{wire.MAX_ROBOT_ID}, or several (0-5, 0,2,4): one process, one loop, runs them all")
     p.add_argument("--drive", choices=("field", "sim"), default="field",
                    help="field: wheels simulated by `racbot field`; sim: a self-contained simulated robot (one --id)")
+    p.add_argument("--drive-keys", choices=("bus", "robot"), default="bus",
+                   help="with several --id on a field: bus (default) drives them as one, one Torques a tick on "
+                        "sim/<team>/torques and one Encoders a wake; robot: each on its own torque and encoder "
+                        "keys (for a field that speaks only those)")
     p.add_argument("--config", metavar="FILE.toml", help="robot config (default: the shipped robot)")
     p.add_argument("--rate", type=float, help="control rate in Hz (default: the config's, 500)")
     p.add_argument("--division", choices=tuple(DIVISIONS),
@@ -771,7 +796,12 @@ def main(args: argparse.Namespace) -> int:
         host = RobotHost(net, config.control_rate_hz, name=f"{args.team}-{ids[0]}")
         host.check_unique([(args.team, rid) for rid in ids])
         for rid in ids:
-            RobotNode(net, args.team, rid, config, drive_factory=factory, drive_timeout_s=args.drive_timeout, host=host)
+            if factory is None and len(ids) > 1 and args.drive_keys == "bus":  # one message a tick, not one a robot
+                bus = host.team_drive(args.team)
+                own = lambda s, k, rid=rid: bus.drive(rid, hold_s=config.safety.torque_hold_s)  # noqa: E731
+            else:
+                own = factory
+            RobotNode(net, args.team, rid, config, drive_factory=own, drive_timeout_s=args.drive_timeout, host=host)
     except (RobotAlreadyRunning, ValueError) as exc:
         if host is not None:
             host.close()

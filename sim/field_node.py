@@ -3,11 +3,14 @@
 ``FieldNode`` is the real-time edge of :class:`racbot.sim.field.FieldSim`::
 
     sim/<team>/<id>/torque --> [FieldSim, advanced every 2 ms] --> sim/<team>/<id>/encoder  (every wake)
+    sim/<team>/torques ----->        |                 --> sim/<team>/encoders      (every wake)
     sim/disturb ---(bounded queue)-->        |                 --> sim/<team>/<id>/truth    (50 Hz)
     sim/ball/place --(same queue)--->        |                 --> sim/ball/truth           (50 Hz, with --ball)
                                               `--------------> --> vision/<camera>          (as frames arrive)
 
-Torques hold until replaced, or for their ``hold`` when they carry one
+A process hosting several robots of a team sends their torques as one
+Torques a tick and reads one Encoders a wake; each encoder key is only
+published while someone subscribes to it.  Torques hold until replaced, or for their ``hold`` when they carry one
 (then the wheels coast), but the node is also the robots' motor drivers: a
 robot whose torques stop for ``torque_timeout_s`` (its process died or
 hangs) is braked to a stop, and held, until torques resume; a Torque with
@@ -122,9 +125,15 @@ class FieldNode:
             k = self.keys
             self._subs = [self.session.declare_subscriber(k.sim_torque(*key), self._torque_callback(key))
                           for key in self.robots]
+            teams = sorted({team for team, _ in self.robots})
+            self._subs += [self.session.declare_subscriber(k.sim_torques(team), self._torques_callback(team))
+                           for team in teams]
             self._subs.append(self.session.declare_subscriber(k.sim_disturb(), self._on_disturb))
             self._encoder_pubs = {key: stream_publisher(self.session, k.sim_encoder(*key), realtime=True)
                                   for key in self.robots}
+            # A team's robots hosted together read one Encoders a wake: (publisher, that team's robots).
+            self._team_encoder_pubs = [(stream_publisher(self.session, k.sim_encoders(team), realtime=True),
+                                        team, [key for key in self.robots if key[0] == team]) for team in teams]
             self._truth_pubs = {key: stream_publisher(self.session, k.sim_truth(*key), realtime=True)
                                 for key in self.robots}
             self._vision_pubs = {c: stream_publisher(self.session, k.vision(c), realtime=True)
@@ -152,6 +161,21 @@ class FieldNode:
             except Exception:
                 self._count_bad()
         return on_torque
+
+    def _torques_callback(self, team: str) -> Callable[[object], None]:
+        def on_torques(sample) -> None:  # a Zenoh thread: never raise
+            try:
+                bundle = wire.Torques.decode(sample.payload.to_bytes())
+                received = time.monotonic()
+                ours = [((team, rid), tq) for rid, tq in bundle.robots]
+                if not all(key in self._torques for key, _ in ours):
+                    raise ValueError("a robot not on this field")  # (the whole bundle, as a bad entry is)
+                for key, tq in ours:  # one atomic store a robot, as on_torque's
+                    self._torques[key] = (tq.left, tq.right, received, tq.brake,
+                                          math.inf if tq.hold is None else tq.hold, tq.kick, tq.dribble, tq.t)
+            except Exception:
+                self._count_bad()
+        return on_torques
 
     def _on_disturb(self, sample) -> None:  # a Zenoh thread: never raise
         self._enqueue(sample, wire.Disturb.decode, lambda msg: (msg.team, msg.id) in self.sim.keys)
@@ -214,9 +238,14 @@ class FieldNode:
                     self._count_bad()
             sim.advance(now_s)
             t_sim = self.t0_unix + sim.now_s
+            # Only to whoever listens: a process hosting several robots reads its team's bundle, one
+            # hosting one robot that robot's own key (each check costs under a µs; each put tens).
+            for pub, team, keys in self._team_encoder_pubs:
+                if pub.matching_status.matching:
+                    pub.put(wire.Encoders(t_sim, tuple((key[1], self._encoder(key, t_sim)) for key in keys)).encode())
             for key, pub in self._encoder_pubs.items():
-                left, right = sim.encoder(key)
-                pub.put(wire.Encoder(t_sim, left, right, sim.kicked(key), self._driving[key]).encode())
+                if pub.matching_status.matching:
+                    pub.put(self._encoder(key, t_sim).encode())
             frames = sim.arrived_frames(now_s)
             for f in frames:
                 self._vision_pubs[f.camera].put(wire.VisionFrame(
@@ -243,6 +272,10 @@ class FieldNode:
                 deadline += lag  # fell behind: restart the schedule from now, do not burst
             else:
                 time.sleep(max(0.0, -lag))
+
+    def _encoder(self, key: RobotKey, t_sim: float) -> wire.Encoder:
+        left, right = self.sim.encoder(key)
+        return wire.Encoder(t_sim, left, right, self.sim.kicked(key), self._driving[key])
 
     def _apply_torques(self, now_mono: float) -> None:
         """The motor drivers: fresh torques drive the wheels, held ones past their ``hold`` coast, stale ones brake.
@@ -283,7 +316,8 @@ class FieldNode:
         self._idle.wait(timeout=1.0)
         if self.session.is_closed():
             return
-        for entity in [*self._subs, *self._encoder_pubs.values(), *self._truth_pubs.values(),
+        for entity in [*self._subs, *self._encoder_pubs.values(), *(pub for pub, _, _ in self._team_encoder_pubs),
+                       *self._truth_pubs.values(),
                        *self._vision_pubs.values(), self._token, *([self._ball_pub] if self._ball_pub else [])]:
             try:
                 entity.undeclare()

@@ -410,3 +410,71 @@ def test_a_field_with_four_cameras_publishes_each_on_its_key_and_its_robots_driv
         sub.undeclare()
         watch.close()
         net.close()
+
+
+def test_a_teams_torques_bundle_drives_each_robot_in_it_and_the_field_brakes_one_left_out():
+    """One Torques drives every robot it names; a robot no longer in the bundles is braked after the
+    timeout like a silent one, while the others drive on; a bundle naming a robot not on the field is
+    dropped whole and counted.  The team's Encoders carry each of its robots, not the other team's."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    keys = wire.Keys("bundletest")
+    node = FieldNode(NetConfig(listen=(endpoint,), connect=(), mode="router", prefix=keys.prefix), [B0, B1, Y0],
+                     camera_params=EXACT, seed=1, torque_timeout_s=0.1)
+    stop = threading.Event()
+    thread = threading.Thread(target=node.run, args=(stop,), daemon=True)
+    thread.start()
+    client = open_session(NetConfig(connect=(endpoint,), prefix=keys.prefix))
+    cond = threading.Condition()
+    bundles: list[wire.Encoders] = []
+    speeds: dict[tuple[str, int], float] = {}
+
+    def on_encoders(sample) -> None:
+        with cond:
+            bundles.append(wire.Encoders.decode(sample.payload.to_bytes()))
+            cond.notify_all()
+
+    def on_truth(sample) -> None:
+        truth = wire.Truth.decode(sample.payload.to_bytes())
+        with cond:
+            speeds[(truth.team, truth.id)] = truth.vel[0]
+            cond.notify_all()
+    entities = [client.declare_subscriber(keys.sim_encoders("blue"), on_encoders),
+                client.declare_subscriber(keys.all_truth(), on_truth)]
+    torques = command_publisher(client, keys.sim_torques("blue"))
+    entities.append(torques)
+
+    def send(*ids: int) -> None:
+        torques.put(wire.Torques(tuple((i, wire.Torque(time.time(), TORQUE_NM, TORQUE_NM)) for i in ids)).encode())
+
+    def drive_until(ids: tuple[int, ...], done, what: str) -> None:
+        deadline = time.monotonic() + WAIT_S
+        while True:  # sent every 20 ms, as a robot process would (well inside the 0.1 s timeout)
+            send(*ids)
+            with cond:
+                if cond.wait_for(done, 0.02):
+                    return
+            assert time.monotonic() < deadline, f"{what}: {speeds}"
+    try:
+        with cond:
+            assert cond.wait_for(lambda: bundles, WAIT_S), "no Encoders bundle for blue"
+            assert [rid for rid, _ in bundles[-1].robots] == [0, 1]
+            assert all(enc.t == bundles[-1].t for _, enc in bundles[-1].robots)
+        drive_until((0, 1), lambda: speeds.get(B0, 0.0) > 0.05 and speeds.get(B1, 0.0) > 0.05, "both driven")
+        assert abs(speeds.get(Y0, 0.0)) < 1e-6  # the other team's robot: not in blue's bundle
+        bad = node.stats().bad_payloads
+        torques.put(wire.pack({"robots": [{"id": 1, "t": 1.0, "tau": [1.0, 1.0]}, {"id": 5, "t": 1.0, "tau": [1.0, 1.0]}]}))
+        # Only blue/1 from now on: blue/0 is braked to a stop by the watchdog, blue/1 keeps driving.
+        drive_until((1,), lambda: abs(speeds.get(B0, 1.0)) < 1e-3 and speeds.get(B1, 0.0) > 0.05, "blue/0 braked")
+        assert node.stats().watchdog_trips >= 1 and B0 in node.sim.braking and B1 not in node.sim.braking
+        assert node.stats().bad_payloads == bad + 1  # the bundle naming blue/5, dropped whole
+        with cond:
+            driving = {rid: enc.torque_t for rid, enc in bundles[-1].robots}
+        assert driving[0] is None and driving[1] is not None  # blue/1's echo: the torque driving it
+    finally:
+        for entity in entities:
+            entity.undeclare()
+        client.close()
+        stop.set()
+        thread.join(timeout=WAIT_S)
+        node.close()
+    assert not thread.is_alive()

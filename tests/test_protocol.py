@@ -40,7 +40,7 @@ def test_key_table_matches_the_code():
         k.vision(0), k.command("blue", 3, "setPosition"), k.command("blue", 3, "setVelocity"),
         k.command("blue", 3, "halt"), k.team_halt("blue"), k.all_halt(), k.state("blue", 3),
         k.event("blue", 3), k.alive("blue", 3), k.config("blue", 3), k.sim_torque("blue", 3),
-        k.sim_encoder("blue", 3), k.sim_truth("blue", 3), k.sim_disturb(), k.sim_alive(),
+        k.sim_encoder("blue", 3), k.sim_torques("blue"), k.sim_encoders("blue"), k.sim_truth("blue", 3), k.sim_disturb(), k.sim_alive(),
         k.sim_ball_truth(), k.sim_ball_place(), k.command("blue", 3, "kick"), k.command("blue", 3, "dribble"),
         k.referee(), k.referee_command(),
     }
@@ -88,6 +88,8 @@ def test_sim_message_tables_match_the_codecs():
     rows = {row[0].split(" (")[0]: row[1] for row in _table_rows(_section("## The simulated field"))}
     documented = {name: tuple(re.findall(r"`([a-z_]+)`", text)) for name, text in rows.items()}
     assert documented == {"Torque": wire.Torque.FIELDS[:-1], "Encoder": wire.Encoder.FIELDS[:-1],
+                          "Torques": ("robots", *wire.Torques.ENTRY_FIELDS),
+                          "Encoders": ("t", "robots", *wire.Encoders.ENTRY_FIELDS),
                           "Truth": wire.Truth.FIELDS[:-1], "Disturb": wire.Disturb.FIELDS,
                           "BallTruth": wire.BallTruth.FIELDS[:-1], "PlaceBall": wire.PlaceBall.FIELDS}
     assert all(cls.FIELDS[-1] == "ver" for cls in (wire.Torque, wire.Encoder, wire.Truth, wire.BallTruth))
@@ -182,6 +184,31 @@ def test_state_event_torque_encoder_truth_disturb_round_trip():
     assert wire.Truth.decode(truth.encode()) == truth
     d = wire.Disturb("drag", "blue", 1, force=1.5, anchor=(-3.0, 2.0), duration=4.0)
     assert wire.Disturb.decode(d.encode()) == d
+
+
+def test_a_teams_torques_and_encoders_bundles_round_trip_entry_by_entry():
+    torques = wire.Torques(((0, wire.Torque(1.0, 0.1, -0.2, hold=0.02)),
+                            (3, wire.Torque(1.0, 0.0, 0.0, brake=True, kick=(7, 4.5), dribble=True))))
+    assert wire.Torques.decode(torques.encode()) == torques
+    encoders = wire.Encoders(2.5, ((0, wire.Encoder(2.5, 12, -40)), (5, wire.Encoder(2.5, 1, 2, kicked=7, torque_t=2.49))))
+    assert wire.Encoders.decode(encoders.encode()) == encoders
+    eleven = wire.Torques(tuple((i, wire.Torque(1797000000.123, -2.5, 2.5, hold=0.02, kick=(2**40, 6.5), dribble=True))
+                                for i in range(16)))
+    assert wire.Torques.decode(eleven.encode()) == eleven  # a whole team fits the bundle's limit
+
+
+@pytest.mark.parametrize("robots, fragment", [
+    ([], "list of 1-16 maps"),
+    ([{"t": 1.0, "tau": [0.0, 0.0]}], "with an 'id'"),
+    ([{"id": 16, "t": 1.0, "tau": [0.0, 0.0]}], "'id' in 0-15"),
+    ([{"id": 1, "t": 1.0, "tau": [0.0, 0.0]}, {"id": 1, "t": 1.0, "tau": [0.0, 0.0]}], "robot id 1 appears twice"),
+    ([{"id": 2, "t": 1.0, "tau": [0.0, math.nan]}], "torques: robot 2: field 'tau'"),
+    ([{"id": 2, "t": 1.0, "tau": [0.0, 0.0], "kick": [1, 9.0]}], "torques: robot 2: kick must be"),
+    ([{"id": 2, "t": 1.0, "tau": [0.0, 0.0], "speed": 1}], "torques: robot 2: unknown field 'speed'"),
+])
+def test_a_bad_entry_rejects_the_whole_torques_with_the_robot_named(robots, fragment):
+    with pytest.raises(wire.DecodeError, match=re.escape(fragment)):
+        wire.Torques.decode(wire.pack({"robots": robots}))
 
 
 # (payload, a fragment of the reason that protocol.md's rejection table shows, the seq the rejection carries)

@@ -50,6 +50,30 @@ def test_one_process_a_team_and_every_robot_its_own_keys_state_and_token(net, wa
         assert watch.alive[f"{team}/{rid}"]
 
 
+def test_a_team_process_drives_its_robots_with_one_torques_a_tick_and_a_lone_robot_on_its_own_key(net, watch):
+    import threading
+
+    from racbot.wire import codec as wire
+    bundled: list[list[int]] = []
+    lone = threading.Event()
+
+    def on_bundle(sample) -> None:
+        bundled.append([rid for rid, _ in wire.Torques.decode(sample.payload.to_bytes()).robots])
+
+    def on_lone(sample) -> None:
+        wire.Torque.decode(sample.payload.to_bytes())
+        lone.set()
+    subs = [watch.session.declare_subscriber("racbot/sim/blue/torques", on_bundle),
+            watch.session.declare_subscriber("racbot/sim/yellow/0/torque", on_lone)]
+    try:
+        assert lone.wait(TIMEOUT_S), "yellow/0, alone in its process, sent no Torque on its own key"
+        watch.wait(lambda: len(bundled) >= 10, what="blue's Torques bundles")
+        assert all(ids == [0, 1, 2] for ids in bundled)  # blue's three robots in each message of its process
+    finally:
+        for sub in subs:
+            sub.undeclare()
+
+
 def test_each_robot_of_one_process_obeys_its_own_set_position(net, watch):
     with Field(connect=net.endpoint) as field:
         for rid, (x, y) in TARGETS.items():

@@ -39,6 +39,8 @@ from racbot.wire.keys import (COMMANDS, DEFAULT_PREFIX, KEY_TABLE, MAX_ROBOT_ID,
 PROTOCOL_VERSION = 1
 # Commands, events and config requests larger than this are rejected unread.
 MAX_COMMAND_BYTES = 1024
+# A team's Torques or Encoders bundle: up to 16 robots' entries.
+MAX_BUNDLE_BYTES = 16 * MAX_COMMAND_BYTES
 # Vision frames carry up to 32 robots: 16 a team.
 MAX_FRAME_BYTES = 16 * 1024
 # setVelocity ttl: default when absent, and the largest accepted.
@@ -608,17 +610,20 @@ class Torque:
 
     @staticmethod
     def decode(data: bytes) -> "Torque":
-        r = _Reader(unpack(data, MAX_COMMAND_BYTES), "torque", Torque.FIELDS, side="field")
+        return Torque.read(_Reader(unpack(data, MAX_COMMAND_BYTES), "torque", Torque.FIELDS, side="field"))
+
+    @staticmethod
+    def read(r: "_Reader") -> "Torque":
+        """A Torque from its map (a message, or an entry of a Torques bundle)."""
         left, right = r.numbers("tau", (2,))
         hold = r.number("hold", default=None)
         if hold is not None and not hold > 0:
-            raise DecodeError(f"torque: hold must be > 0 s, got {describe(hold)}")
+            raise r.fail(f"hold must be > 0 s, got {describe(hold)}")
         kick = r.obj.get("kick")
         if kick is not None:
             if (type(kick) is not list or len(kick) != 2 or type(kick[0]) is not int or not 0 < kick[0] <= INT64_MAX
                     or type(kick[1]) not in (int, float) or not 0 < kick[1] <= KICK_MAX_MPS):
-                raise DecodeError("torque: kick must be [id > 0, speed in (0, "
-                                  f"{KICK_MAX_MPS}] m/s], got {describe(kick)}")
+                raise r.fail(f"kick must be [id > 0, speed in (0, {KICK_MAX_MPS}] m/s], got {describe(kick)}")
             kick = (kick[0], float(kick[1]))
         return Torque(r.number("t"), left, right, r.boolean("brake", False), hold, kick, r.boolean("dribble", False))
 
@@ -654,6 +659,99 @@ class Encoder:
         r = _Reader(unpack(data, MAX_COMMAND_BYTES), "encoder", Encoder.FIELDS)
         left, right = r.integers("counts", 2)
         return Encoder(r.number("t"), left, right, r.integer("kicked", 0, lo=0), r.number("torque_t", None))
+
+
+def _entries(obj: Mapping[str, Any], what: str) -> list[tuple[int, Mapping[str, Any]]]:
+    """A bundle's ``robots``: a non-empty list of maps, each with its own robot ``id``, no id twice."""
+    entries = obj.get("robots", _ABSENT)
+    if entries is _ABSENT:
+        raise DecodeError(f"{what}: missing field 'robots'")
+    if type(entries) is not list or not 0 < len(entries) <= MAX_ROBOT_ID + 1:
+        raise DecodeError(f"{what}: 'robots' must be a list of 1-{MAX_ROBOT_ID + 1} maps, got {describe(entries)}")
+    out: list[tuple[int, Mapping[str, Any]]] = []
+    for entry in entries:
+        rid = entry.get("id", _ABSENT) if type(entry) is dict else _ABSENT
+        if type(rid) is not int or not 0 <= rid <= MAX_ROBOT_ID:
+            raise DecodeError(f"{what}: each robot is a map with an 'id' in 0-{MAX_ROBOT_ID}, got {describe(entry)}")
+        if any(rid == seen for seen, _ in out):
+            raise DecodeError(f"{what}: robot id {rid} appears twice")
+        out.append((rid, entry))
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class Torques:
+    """Robot process -> field: the Torques of several robots of one team (the key's), one message a tick.
+
+    ``robots``: ``(id, Torque)`` pairs; each entry means what a Torque on that
+    robot's own key would.  A process hosting several robots sends these instead of
+    one Torque a robot: one put a tick, not one a robot.
+    """
+
+    robots: tuple[tuple[int, Torque], ...]
+
+    FIELDS = ("robots", "ver")
+    ENTRY_FIELDS = ("id", *Torque.FIELDS[:-1])
+
+    def encode(self) -> bytes:
+        out = []
+        for rid, tq in self.robots:
+            msg: dict[str, Any] = {"id": rid, "t": tq.t, "tau": [tq.left, tq.right]}
+            if tq.brake:
+                msg["brake"] = True
+            if tq.hold is not None:
+                msg["hold"] = tq.hold
+            if tq.kick is not None:
+                msg["kick"] = [tq.kick[0], tq.kick[1]]
+            if tq.dribble:
+                msg["dribble"] = True
+            out.append(msg)
+        return pack({"robots": out})
+
+    @staticmethod
+    def decode(data: bytes) -> "Torques":
+        """Every entry is checked as a Torque is; one bad entry rejects the whole message."""
+        obj = unpack(data, MAX_BUNDLE_BYTES)
+        _Reader(obj, "torques", Torques.FIELDS, side="field")
+        return Torques(tuple((rid, Torque.read(_Reader(entry, f"torques: robot {rid}", Torques.ENTRY_FIELDS,
+                                                       side="field")))
+                             for rid, entry in _entries(obj, "torques")))
+
+
+@dataclass(frozen=True, slots=True)
+class Encoders:
+    """Field -> robot processes: every robot of one team's Encoder, sampled at ``t``, one message a wake.
+
+    ``robots``: ``(id, Encoder)`` pairs, each Encoder's ``t`` the bundle's.
+    """
+
+    t: float
+    robots: tuple[tuple[int, Encoder], ...]
+
+    FIELDS = ("t", "robots", "ver")
+    ENTRY_FIELDS = ("id", *Encoder.FIELDS[1:-1])
+
+    def encode(self) -> bytes:
+        out = []
+        for rid, enc in self.robots:
+            msg: dict[str, Any] = {"id": rid, "counts": [enc.left, enc.right]}
+            if enc.kicked:
+                msg["kicked"] = enc.kicked
+            if enc.torque_t is not None:
+                msg["torque_t"] = enc.torque_t
+            out.append(msg)
+        return pack({"t": self.t, "robots": out})
+
+    @staticmethod
+    def decode(data: bytes) -> "Encoders":
+        obj = unpack(data, MAX_BUNDLE_BYTES)
+        t = _Reader(obj, "encoders", Encoders.FIELDS).number("t")
+        robots = []
+        for rid, entry in _entries(obj, "encoders"):
+            r = _Reader(entry, f"encoders: robot {rid}", Encoders.ENTRY_FIELDS)
+            left, right = r.integers("counts", 2)
+            robots.append((rid, Encoder(t, left, right, r.integer("kicked", 0, lo=0), r.number("torque_t", None))))
+        return Encoders(t, tuple(robots))
 
 
 @dataclass(frozen=True, slots=True)

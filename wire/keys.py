@@ -116,6 +116,16 @@ class Keys:
         check_robot(team, robot_id)
         return f"{self.prefix}/sim/{team}/{robot_id}/encoder"
 
+    def sim_torques(self, team: str) -> str:
+        """A team's Torques bundle: a process hosting several of its robots sends one a tick."""
+        check_robot(team, 0)
+        return f"{self.prefix}/sim/{team}/torques"
+
+    def sim_encoders(self, team: str) -> str:
+        """A team's Encoders bundle: every robot of that team on the field, one a wake."""
+        check_robot(team, 0)
+        return f"{self.prefix}/sim/{team}/encoders"
+
     def sim_truth(self, team: str, robot_id: int) -> str:
         check_robot(team, robot_id)
         return f"{self.prefix}/sim/{team}/{robot_id}/truth"
@@ -181,6 +191,8 @@ KEY_TABLE: tuple[tuple[str, str, str], ...] = (
     ("{prefix}/robot/<team>/<id>/config", "robot (queryable)", "ConfigReply"),
     ("{prefix}/sim/<team>/<id>/torque", "robot (drive = field)", "Torque"),
     ("{prefix}/sim/<team>/<id>/encoder", "field sim", "Encoder"),
+    ("{prefix}/sim/<team>/torques", "robot process hosting several (drive = field)", "Torques"),
+    ("{prefix}/sim/<team>/encoders", "field sim", "Encoders"),
     ("{prefix}/sim/<team>/<id>/truth", "field sim", "Truth"),
     ("{prefix}/sim/disturb", "viewer, tests, strategy", "Disturb"),
     ("{prefix}/sim/ball/truth", "field sim (with a ball)", "BallTruth"),
