@@ -259,7 +259,7 @@ class ContactPhysics:
         self.torque = np.zeros((2, n))       # motor torques after the lag, N·m
         self.wheel_speed = np.zeros((2, n))  # rad/s
         self.wheel_angle = np.zeros((2, n))  # rad, as the encoders see it
-        self._cmd: tuple[np.ndarray, np.ndarray, np.ndarray | None] = (np.zeros(n), np.zeros(n), None)
+        self._cmd: tuple[np.ndarray, np.ndarray | None] = (np.zeros((2, n)), None)  # rows as torque's; the holds
         # The kickers: each robot's armed kick (id, speed) or None, its dribbler, the last kick id fired.
         self._kicks: list[tuple[int, float] | None] = [None] * n
         self._dribbling = np.zeros(n, dtype=bool)
@@ -277,6 +277,16 @@ class ContactPhysics:
         # and the other wheel's (through the body's turn): the 2x2 no-slip system, per unit force.
         self._a = R * R / J + 1.0 / m + L * L / inertia
         self._b = 1.0 / m - L * L / inertia
+        self._side = np.array([[-L], [L]])  # each wheel's contact point's lever, rows as torque's
+        # Each robot's joints in qpos and qvel: a strided slice (a view, no copy) when the robots' joints
+        # lie evenly spaced, as field_mjcf writes them; index arrays for a model that does not.
+        def place(first: np.ndarray, k: int) -> slice | np.ndarray:
+            stride = int(first[1] - first[0]) if n > 1 else 1
+            if n == 0 or stride <= 0 or np.any(np.diff(first) != stride):
+                return first + k
+            return slice(int(first[0]) + k, int(first[0]) + k + stride * (n - 1) + 1, stride)
+        self._x, self._y, self._h = (place(self._qpos, k) for k in range(3))
+        self._dx, self._dy, self._dw = (place(self._dof, k) for k in range(3))
 
     # -- what the field reads ------------------------------------------------------------
 
@@ -336,13 +346,13 @@ class ContactPhysics:
     def command(self, commands: Sequence[tuple[float, float] | None]) -> None:
         """Robot ``i``'s (left, right) torque command (N·m) from now on, or None: its driver holds the wheels."""
         n = len(self.keys)
-        left, right, hold = np.zeros(n), np.zeros(n), np.zeros(n)
+        cmd, hold = np.zeros((2, n)), np.zeros(n)
         for i, command in enumerate(commands):
             if command is None:
                 hold[i] = 1.0
             else:
-                left[i], right[i] = command
-        self._cmd = (left, right, hold if hold.any() else None)
+                cmd[0, i], cmd[1, i] = command
+        self._cmd = (cmd, hold if hold.any() else None)
 
     def step(self, commands: Sequence[tuple[float, float] | None] | None = None,
              effects: Sequence[Effects] | None = None) -> None:
@@ -353,77 +363,69 @@ class ContactPhysics:
         R, L, J, lim = robot.wheel_radius_m, robot.half_base_m, self.params.wheel_inertia_kgm2, robot.torque_max_nm
         m, inertia = robot.mass_kg, robot.inertia_kgm2
         qpos, qvel = self.data.qpos, self.data.qvel
-        h = qpos[self._qpos + 2]
-        dx, dy, dw = self._dof, self._dof + 1, self._dof + 2
+        h = qpos[self._h]
+        dx, dy, dw = self._dx, self._dy, self._dw
         vx, vy, w = qvel[dx], qvel[dy], qvel[dw]
         c, s = np.cos(h), np.sin(h)
         v = vx * c + vy * s
         u = vy * c - vx * s
-        ground_l, ground_r = v - L * w, v + L * w  # each wheel's contact point, forward speed
-        torque, speed = self.torque, self.wheel_speed  # rows: left, right
+        # Rows: left wheels, right wheels (as torque's); a column a robot.  Each line is one numpy
+        # operation for both wheels of every robot: the step's cost is its count of operations.
+        ground = v + self._side * w  # each wheel's contact point, forward speed
+        torque, speed = self.torque, self.wheel_speed
 
         # Motors: the command (or the driver's hold on the wheel speed), lagged and saturated.
-        cmd_l, cmd_r, hold = self._cmd
+        cmd, hold = self._cmd
         if hold is not None:
             hold_gain = R * R * 0.5 * m / HOLD_TIME_S
-            cmd_l = cmd_l + hold * (-hold_gain * speed[0] - cmd_l)
-            cmd_r = cmd_r + hold * (-hold_gain * speed[1] - cmd_r)
-        torque[0] += (np.minimum(np.maximum(cmd_l, -lim), lim) - torque[0]) * self._lag
-        torque[1] += (np.minimum(np.maximum(cmd_r, -lim), lim) - torque[1]) * self._lag
+            cmd = cmd + hold * (-hold_gain * speed - cmd)
+        torque += (np.minimum(np.maximum(cmd, -lim), lim) - torque) * self._lag
 
-        grip_l = grip_r = self._grip
-        blocked_l = blocked_r = None
+        grip = self._grip
+        blocked = None
         fx = fy = mz = 0.0
         if effects is not None:
             n = len(self.keys)
-            blocked_l, blocked_r = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
-            slip_l, slip_r, fx, fy, mz = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+            blocked, slip = np.zeros((2, n), dtype=bool), np.zeros((2, n))
+            fx, fy, mz = np.zeros(n), np.zeros(n), np.zeros(n)
             for i, e in enumerate(effects):
                 if e is NO_EFFECTS:
                     continue
-                blocked_l[i], blocked_r[i] = e.blocked_left, e.blocked_right
-                slip_l[i], slip_r[i] = e.slip_left, e.slip_right
+                blocked[0, i], blocked[1, i] = e.blocked_left, e.blocked_right
+                slip[0, i], slip[1, i] = e.slip_left, e.slip_right
                 fx[i] = e.force_world_n[0] + e.impulse_world_ns[0] / dt
                 fy[i] = e.force_world_n[1] + e.impulse_world_ns[1] / dt
                 mz[i] = e.angular_impulse_nms / dt
-            grip_l, grip_r = self._grip * (1.0 - slip_l), self._grip * (1.0 - slip_r)
+            grip = self._grip * (1.0 - slip)
 
         # Tyres: the forces that stop both wheels slipping this step, solved together,
         # then limited by friction.  A blocked wheel does not turn: its force is the
         # ground's drag on a locked wheel, which gives no way itself.
-        rhs_l = (R * speed[0] - ground_l) / dt + R * torque[0] / J
-        rhs_r = (R * speed[1] - ground_r) / dt + R * torque[1] / J
-        a_l = a_r = self._a
-        if blocked_l is not None:
-            rhs_l = np.where(blocked_l, -ground_l / dt, rhs_l)
-            rhs_r = np.where(blocked_r, -ground_r / dt, rhs_r)
-            a_l = np.where(blocked_l, self._a - R * R / J, self._a)
-            a_r = np.where(blocked_r, self._a - R * R / J, self._a)
+        rhs = (R * speed - ground) / dt + R * torque / J
+        a = self._a
+        if blocked is not None:
+            rhs = np.where(blocked, -ground / dt, rhs)
+            a = np.where(blocked, self._a - R * R / J, self._a)
         b = self._b
-        det = a_l * a_r - b * b
-        f_l = (rhs_l * a_r - b * rhs_r) / det
-        f_r = (a_l * rhs_r - b * rhs_l) / det
-        lim_l = np.minimum(np.maximum(f_l, -grip_l), grip_l)
-        lim_r = np.minimum(np.maximum(f_r, -grip_r), grip_r)
+        other = a[::-1] if blocked is not None else a  # the other wheel's own coefficient
+        det = a * other - b * b
+        f = (rhs * other - b * rhs[::-1]) / det
+        limited = np.minimum(np.maximum(f, -grip), grip)
         # One wheel at its limit: the other's no-slip force given that one (then its own limit).
-        at_l, at_r = lim_l != f_l, lim_r != f_r
-        if (at_l ^ at_r).any():
-            redo_r = np.minimum(np.maximum((rhs_r - b * lim_l) / a_r, -grip_r), grip_r)
-            redo_l = np.minimum(np.maximum((rhs_l - b * lim_r) / a_l, -grip_l), grip_l)
-            lim_r = np.where(at_l & ~at_r, redo_r, lim_r)
-            lim_l = np.where(at_r & ~at_l, redo_l, lim_l)
-        f_l, f_r = lim_l, lim_r
+        at = limited != f
+        alone = at[::-1] & ~at  # the other wheel at its limit, this one not
+        if alone.any():
+            redo = np.minimum(np.maximum((rhs - b * limited[::-1]) / a, -grip), grip)
+            limited = np.where(alone, redo, limited)
+        f = limited
 
         # Wheels turn with what the motor gives and the ground takes.
-        spin_l = speed[0] + dt * (torque[0] - f_l * R) / J
-        spin_r = speed[1] + dt * (torque[1] - f_r * R) / J
-        if blocked_l is not None:
-            spin_l = np.where(blocked_l, 0.0, spin_l)
-            spin_r = np.where(blocked_r, 0.0, spin_r)
-        speed[0], speed[1] = spin_l, spin_r
+        spin = speed + dt * (torque - f * R) / J
+        if blocked is not None:
+            spin = np.where(blocked, 0.0, spin)
+        speed[...] = spin
         angle = self.wheel_angle
-        angle[0] += spin_l * dt
-        angle[1] += spin_r * dt
+        angle += spin * dt
         if self._noise > 0.0:
             travel = self.wheel_speed * dt
             angle += (math.sqrt(self._noise) * np.sqrt(np.abs(travel * R))
@@ -432,11 +434,12 @@ class ContactPhysics:
         # Sideways: the grip that keeps the robot on its wheels' line (u' = F/m - v w), limited
         # by the friction the wheels have left after driving.
         need = m * (v * w - u / dt) - (fy * c - fx * s)
-        left_over = (np.sqrt(np.maximum(grip_l * grip_l - f_l * f_l, 0.0))
-                     + np.sqrt(np.maximum(grip_r * grip_r - f_r * f_r, 0.0)))
+        spare = np.sqrt(np.maximum(grip * grip - f * f, 0.0))
+        left_over = spare[0] + spare[1]
         lateral = np.minimum(np.maximum(need, -left_over), left_over)
 
         # Rolling and gear losses, as in the ideal model (Coulomb friction never reverses motion).
+        f_l, f_r = f[0], f[1]
         longitudinal = (f_l + f_r - robot.viscous_linear_nspm * v
                         - np.sign(v) * np.minimum(robot.coulomb_force_n, np.abs(v) * (m / dt)))
         moment = (L * (f_r - f_l) - robot.viscous_angular_nmsprad * w
@@ -479,7 +482,7 @@ class ContactPhysics:
         Sets the ball's velocity if a kick fires, and the dribbling robots' reaction forces."""
         p, ball, d = self.params, self.ball_params, self._ball_dof
         bx, by = float(qpos[self._ball_qpos]), float(qpos[self._ball_qpos + 1])
-        x, y = qpos[self._qpos], qpos[self._qpos + 1]
+        x, y = qpos[self._x], qpos[self._y]
         ahead = (bx - x) * c + (by - y) * s   # the ball in each robot's frame
         side = (by - y) * c - (bx - x) * s
         touch = self.robot.body_radius_m + ball.radius_m
@@ -487,7 +490,7 @@ class ContactPhysics:
             & (np.abs(side) <= p.kicker_width_m / 2)
         if not at_face.any():
             return 0.0, 0.0
-        dx, dy, dw = self._dof, self._dof + 1, self._dof + 2
+        dx, dy, dw = self._dof, self._dof + 1, self._dof + 2  # (index arrays: a robot at a time below)
         for i in np.flatnonzero(at_face):
             kick = self._kicks[i]
             if kick is None:
