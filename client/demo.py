@@ -1,7 +1,7 @@
 """``racbot demo``: a simulated field, its robots and the viewer, all on this machine.
 
-Starts ``racbot field``, ``racbot robot`` processes of up to three robots
-of a team each (one loop and one session for them) and ``racbot view``
+Starts ``racbot field``, ``racbot robot`` processes of up to six robots
+of a team each (one loop, one session and one drive bus for them) and ``racbot view``
 as child processes on 127.0.0.1, waits until each says it is ready, prints
 the viewer's URL (it opens nothing) and runs until Ctrl-C or SIGTERM, which
 end every process it started.  A child that dies ends the demo with its
@@ -21,9 +21,24 @@ from racbot.client.viewer.options import DEFAULT_PORT, claim_port, port_number
 from racbot.wire.net import DEFAULT_ENDPOINT
 
 _READY_TIMEOUT_S = 30.0
-# Robots a process: three cost 0.85x the CPU of three processes and keep their ticks; six in one
-# process fall behind on a saturated 2-core machine (BENCHMARKS.md, bench/bench_scale.py).
-_ROBOTS_PER_PROCESS = 3
+# Robots a process: a process drives its robots as one bus (one Torques a tick), so twelve robots in
+# two processes keep 97 % of their ticks where one key a robot kept 67 % (BENCHMARKS.md, bench_scale.py).
+ROBOTS_PER_PROCESS = 6
+
+
+def process_groups(ids: list[int], per_process: int = ROBOTS_PER_PROCESS) -> list[list[int]]:
+    """A team's robot ids split into the ``racbot robot`` processes that host them, as evenly as can be
+    (11 at 6 a process: 6 and 5)."""
+    if per_process < 1:
+        raise ValueError(f"robots a process must be at least 1, got {per_process}")
+    count = -(-len(ids) // per_process)
+    size, extra = divmod(len(ids), count) if count else (0, 0)
+    groups, start = [], 0
+    for k in range(count):
+        end = start + size + (1 if k < extra else 0)
+        groups.append(ids[start:end])
+        start = end
+    return groups
 
 
 class _Child:
@@ -96,9 +111,8 @@ def main(args: argparse.Namespace) -> int:
         if not _ready(field, stop, ended):
             return 0 if stop.is_set() else _failed(children)
         teams = {team: [rid for t, rid in robots if t == team] for team, _ in robots}
-        for team, ids in teams.items():  # up to _ROBOTS_PER_PROCESS of a team share a process and its loop
-            for i in range(0, len(ids), _ROBOTS_PER_PROCESS):
-                chunk = ids[i:i + _ROBOTS_PER_PROCESS]
+        for team, ids in teams.items():  # up to ROBOTS_PER_PROCESS of a team share a process and its loop
+            for chunk in process_groups(ids):
                 spec = ",".join(map(str, chunk))
                 children.append(_Child(f"robots {team}/{spec}", ["robot", "--team", team, "--id", spec,
                                                                   "--connect", args.endpoint, *net],

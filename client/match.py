@@ -482,7 +482,8 @@ class Match:
         """The match so far, with the real-time scrimmage's keys (``racbot scrimmage --json``)."""
         sim_s, wall_s = self.now_s, self.wall_s
         ref = self.game.summary()
-        robots = {str(r.ref): {"ticks": r.ticks, "ticks_scheduled": r.ticks, "overruns": 0, "lateness_p99_s": 0.0,
+        robots = {str(r.ref): {"ticks": r.ticks, "early_ticks": 0, "ticks_scheduled": r.ticks, "overruns": 0,
+                               "lateness_p99_s": 0.0,
                                "commands_accepted": r.accepted, "commands_rejected": r.rejected,
                                "tick_errors": r.tick_errors}
                   for r in self.robots.values()}

@@ -1,8 +1,8 @@
 """``racbot scrimmage``: two teams, a ball and a referee on one simulated field, then a summary.
 
 Starts, as child processes on 127.0.0.1: ``racbot field`` (MuJoCo contact
-physics and the ball), ``racbot robot`` processes of up to three robots of a
-team each, ``racbot referee`` and one ``racbot strategy`` a team (and
+physics and the ball), ``racbot robot`` processes of up to six robots of a
+team each (``--per-process``), ``racbot referee`` and one ``racbot strategy`` a team (and
 ``racbot view`` with ``--view``).  It watches the game from the network (the
 referee's state, the field's ground truth, the robots' states and events)
 and ends every process when the referee ends the game, at ``--duration``
@@ -29,7 +29,7 @@ from typing import Any, Sequence
 import zenoh
 
 from racbot.client.api import Field, RobotRef
-from racbot.client.demo import _ROBOTS_PER_PROCESS
+from racbot.client.demo import ROBOTS_PER_PROCESS, process_groups
 from racbot.client.values import leave
 from racbot.wire import codec as wire
 from racbot.wire.net import NetConfig, free_port
@@ -179,12 +179,16 @@ class Monitor:
             for ref in self.robots:
                 first, last = self.first_loop.get(ref), self.last_loop.get(ref)
                 if first is None or last is None:
-                    out[str(ref)] = {"ticks": 0, "ticks_scheduled": 0, "overruns": 0, "lateness_p99_s": None,
+                    out[str(ref)] = {"ticks": 0, "early_ticks": 0, "ticks_scheduled": 0, "overruns": 0,
+                                     "lateness_p99_s": None,
                                      "commands_rejected": self.answers[ref]["rejected"]}  # type: ignore[dict-item]
                     continue
                 (t0, l0), (t1, l1) = first, last
                 out[str(ref)] = {
-                    "ticks": int(l1.get("ticks", 0) - l0.get("ticks", 0)),
+                    # The scheduled ticks it ran: the early ones a command wakes are extra, counted apart.
+                    "ticks": int(l1.get("ticks", 0) - l1.get("early_ticks", 0) - l0.get("ticks", 0)
+                                 + l0.get("early_ticks", 0)),
+                    "early_ticks": int(l1.get("early_ticks", 0) - l0.get("early_ticks", 0)),
                     "ticks_scheduled": int(round((t1 - t0) * l1.get("rate_hz", 0.0))),
                     "overruns": int(l1.get("overruns", 0) - l0.get("overruns", 0)),
                     "lateness_p99_s": l1.get("lateness_p99"),
@@ -213,6 +217,9 @@ def add_scrimmage_args(p: argparse.ArgumentParser) -> None:
                    help="the referee starts a kickoff after S seconds even if robots are not in place (default 15)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
                    help="the robots' control rate (default the robot config's, 500 Hz)")
+    p.add_argument("--per-process", type=int, default=ROBOTS_PER_PROCESS, metavar="N",
+                   help=f"robots of a team a `racbot robot` process, driven as one bus (default {ROBOTS_PER_PROCESS}: "
+                        "a team a process at 6 a side, two at 11)")
     p.add_argument("--view", action="store_true", help="also serve the viewer (its URL is printed)")
     p.add_argument("--port", type=int, default=None, help="with --view: the viewer's port (default 8080 or the next free)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -251,11 +258,9 @@ def _credentials(directory: str, robots: list[RobotRef], endpoint: str | None) -
     return files, endpoint
 
 
-def _robot_processes(team: str, count: int, endpoint: str, extra: list[str]) -> list[_Child]:
-    ids = list(range(count))
+def _robot_processes(team: str, count: int, endpoint: str, extra: list[str], per_process: int) -> list[_Child]:
     out = []
-    for i in range(0, count, _ROBOTS_PER_PROCESS):
-        chunk = ids[i:i + _ROBOTS_PER_PROCESS]
+    for chunk in process_groups(list(range(count)), per_process):
         spec = ",".join(map(str, chunk))
         out.append(_Child(f"robots {team}/{spec}", ["robot", "--team", team, "--id", spec, "--connect", endpoint, *extra],
                           f"robot {team}/{chunk[0]}: "))
@@ -283,11 +288,15 @@ def main(args: argparse.Namespace) -> int:
     if not args.duration > 0:
         print(f"racbot scrimmage: --duration must be > 0 s, got {args.duration}", file=sys.stderr)
         return 2
+    if not 1 <= args.per_process <= wire.MAX_ROBOT_ID + 1:
+        print(f"racbot scrimmage: --per-process must be 1-{wire.MAX_ROBOT_ID + 1}, got {args.per_process}",
+              file=sys.stderr)
+        return 2
     if args.lockstep:
         return _lockstep(args)
     if args.workers is not None:
         print("racbot scrimmage: --workers goes with --lockstep (in real time the robots run in processes of up "
-              "to three)", file=sys.stderr)
+              "to --per-process)", file=sys.stderr)
         return 2
     robots = [RobotRef("blue", i) for i in range(args.blue)] + [RobotRef("yellow", i) for i in range(args.yellow)]
     files: dict[str, Path] = {}
@@ -318,8 +327,9 @@ def main(args: argparse.Namespace) -> int:
         if (failed := _wait_ready(children, stop)) is not None:
             return _failed(failed, stop)
         rate = ["--division", args.division] + ([] if args.rate is None else ["--rate", str(args.rate)])
-        children += (_robot_processes("blue", args.blue, endpoint, rate + role("robots-blue"))
-                     + _robot_processes("yellow", args.yellow, endpoint, rate + role("robots-yellow")))
+        children += (_robot_processes("blue", args.blue, endpoint, rate + role("robots-blue"), args.per_process)
+                     + _robot_processes("yellow", args.yellow, endpoint, rate + role("robots-yellow"),
+                                        args.per_process))
         if (failed := _wait_ready(children, stop)) is not None:
             return _failed(failed, stop)
         field = Field(NetConfig(connect=(endpoint,), zenoh_config=str(files["viewer"]) if files else None))

@@ -8,7 +8,9 @@ from its wall clock), so a wall-clock step changes no ttl and no reference.
 
 Halts, vision frames and config queries arrive through Zenoh callbacks that
 never block and never raise: they append raw payloads to bounded queues and
-wake the loop.  Halts have a queue of their own, drained first and always
+wake the loop (vision frames do not: they are fused at the next tick, at
+their capture time, for four cameras' 240 frames a second would otherwise
+add a tick of every robot for each of half of them).  Halts have a queue of their own, drained first and always
 woken for, so no flood of other commands can delay or drop one.  The robot's
 other commands wait in a Zenoh FIFO channel that the loop empties each tick
 (no Python thread runs per command, so a flood of them does not fight the
@@ -43,6 +45,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import gc
+import math
 import queue
 import signal
 import sys
@@ -86,6 +89,7 @@ _VISION_AGE_MAX_S = 1.0
 _MAX_CAMERAS = 16
 # How long the loop waits for an answer to "is this robot already running?".
 DUPLICATE_CHECK_S = 1.0
+_PERCENTILES_EVERY_S = 0.25  # the vision-to-estimate percentiles, recomputed at most this often
 _ERRORS_LOGGED = 3    # tracebacks printed in full; later ones are counted
 
 
@@ -214,7 +218,6 @@ class RobotHost:
                 if len(self._vision) == _VISION_INBOX:
                     self.vision_dropped += 1
                 self._vision.append(item)
-            self.loop.wake.set()  # fuse it now rather than up to a period later
         except Exception as exc:  # a callback must never raise into Zenoh
             print(f"robots: vision callback failed: {exc!r}", file=sys.stderr)
 
@@ -379,6 +382,7 @@ class RobotNode:
         self.config_queries = 0
         self.tick_errors = 0
         self._vision_latency: deque[float] = deque(maxlen=600)
+        self._vision_pct = (-math.inf, 0.0, 0.0)  # (when, p50, p99) of the latency, last computed
         self.last_snapshot: Snapshot | None = None
         self._last_tick_s = -float("inf")
         self._resumed_s = -float("inf")   # when the loop last came back from a stall
@@ -657,9 +661,11 @@ class RobotNode:
         if snap is not None:
             loop.update(replans=snap.replans, loop_delay=snap.loop_delay_s, gain_scale=snap.gain_scale)
         if self._vision_latency:
-            lat = sorted(self._vision_latency)
-            loop["vision_to_estimate_p50"] = lat[len(lat) // 2]
-            loop["vision_to_estimate_p99"] = lat[min(len(lat) - 1, int(0.99 * len(lat)))]
+            now = self._clock()
+            if now - self._vision_pct[0] >= _PERCENTILES_EVERY_S:  # as the loop's own: sorting is not free
+                lat = sorted(self._vision_latency)
+                self._vision_pct = (now, lat[len(lat) // 2], lat[min(len(lat) - 1, int(0.99 * len(lat)))])
+            loop["vision_to_estimate_p50"], loop["vision_to_estimate_p99"] = self._vision_pct[1:]
         return loop
 
     def state_message(self, snap: Snapshot) -> wire.State:

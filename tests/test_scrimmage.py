@@ -47,3 +47,20 @@ def test_a_short_scrimmage_plays_a_kickoff_ends_in_a_halt_and_leaves_no_process_
     assert summary["commands_accepted"] > 0
     assert "score:" not in proc.stdout  # --json: one object, nothing else on stdout
     assert _racbot_processes() <= before  # every process it started has ended
+
+
+@pytest.mark.parametrize("count, per_process, groups", [
+    (6, 6, [[0, 1, 2, 3, 4, 5]]),
+    (11, 6, [[0, 1, 2, 3, 4, 5], [6, 7, 8, 9, 10]]),
+    (7, 3, [[0, 1, 2], [3, 4], [5, 6]]),  # as even as can be: no process of one beside full ones
+    (1, 6, [[0]]),
+])
+def test_a_team_is_split_into_processes_as_evenly_as_can_be(count, per_process, groups):
+    from racbot.client.demo import process_groups
+    assert process_groups(list(range(count)), per_process) == groups
+
+
+def test_racbot_scrimmage_refuses_a_per_process_count_out_of_range():
+    out = subprocess.run([sys.executable, "-m", "racbot.client.cli", "scrimmage", "--per-process", "0"],
+                         capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert out.returncode == 2 and "--per-process must be 1-16, got 0" in out.stderr
