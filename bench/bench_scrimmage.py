@@ -47,8 +47,8 @@ def main() -> int:
                         "default: its default)")
     a = p.parse_args()
     layouts = [None] if a.per_process is None else [int(v) for v in a.per_process.split(",")]
-    print(f"| game | a process | ticks done / scheduled (all) | worst robot | lateness p99 (median robot) | longest HALT to still "
-          f"| kickoffs (reached) | rejected | goals | died | wall |")
+    print("| game | a process | ticks done / scheduled (all) | worst robot | lateness p99 (median robot) | longest HALT to still "
+          "| kickoffs (reached) | rejected | goals | died | wall |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for n, per in ((n, per) for n in [int(v) for v in a.sizes.split(",")] for per in layouts):
         start = time.monotonic()
