@@ -12,6 +12,7 @@ Units: metres, seconds (``now_s`` monotonic, from the caller).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from racbot.client.values import RobotRef
@@ -34,12 +35,17 @@ def _defends_positive(team: str, blue_on_positive_half: bool) -> bool:
 
 
 def kickoff_places(field: FieldParams, robots: list[RobotRef], kicking: str,
-                   blue_on_positive_half: bool = False) -> dict[RobotRef, tuple[float, float, float]]:
+                   blue_on_positive_half: bool = False,
+                   at: Mapping[RobotRef, tuple[float, float]] | None = None) -> dict[RobotRef, tuple[float, float, float]]:
     """Where each robot stands for a kickoff: every team in its own half, facing the other goal.
 
     Each team's lowest id keeps goal; the kicking team's next one (its only
     one, if alone) stands KICKOFF_OFFSET_M behind the centre spot; the rest
-    stand in rows of three outside the centre circle.
+    stand in rows of three outside the centre circle.  Given where the robots
+    are (``at``), a team's field players share its field places out so that
+    no swap of two of them would shorten their squared distances (:func:`_closer`):
+    two robots never drive head on through each other's place to their own,
+    where each would block the other.
     """
     places: dict[RobotRef, tuple[float, float, float]] = {}
     half_l, half_w = field.length_m / 2, field.width_m / 2
@@ -50,16 +56,40 @@ def kickoff_places(field: FieldParams, robots: list[RobotRef], kicking: str,
         s = 1.0 if _defends_positive(team, blue_on_positive_half) else -1.0
         facing = math.pi if s > 0 else 0.0
         rest = list(ids)
+        players, spots = [], []  # the field players and their places, in id order
         if team == kicking:
-            kicker = rest.pop(1 if len(rest) > 1 else 0)
-            places[RobotRef(team, kicker)] = (s * KICKOFF_OFFSET_M, 0.0, facing)
+            players.append(rest.pop(1 if len(rest) > 1 else 0))
+            spots.append((s * KICKOFF_OFFSET_M, 0.0, facing))
         if rest:
             places[RobotRef(team, rest.pop(0))] = (s * (half_l - 0.3), 0.0, facing)
         for k, rid in enumerate(rest):
             row, col = divmod(k, 3)
-            places[RobotRef(team, rid)] = (s * min(1.0 + 0.8 * row, half_l - 0.6),
-                                           (col - 1) * half_w / 2, facing)
+            players.append(rid)
+            spots.append((s * min(1.0 + 0.8 * row, half_l - 0.6), (col - 1) * half_w / 2, facing))
+        if at is not None and all(RobotRef(team, rid) in at for rid in players):
+            spots = _closer([at[RobotRef(team, rid)] for rid in players], spots)
+        places.update((RobotRef(team, rid), spot) for rid, spot in zip(players, spots))
     return places
+
+
+def _closer(starts: list[tuple[float, float]], spots: list[tuple[float, float, float]]
+            ) -> list[tuple[float, float, float]]:
+    """``spots`` given out again to the robots at ``starts``: any two swapped while that shortens the sum of
+    their squared distances (it strictly falls, so this ends).  Two robots driving head on to each other's
+    side never remain: swapping their places shortens both."""
+    spots = list(spots)
+
+    def cost(i: int, spot: tuple[float, float, float]) -> float:
+        return (starts[i][0] - spot[0]) ** 2 + (starts[i][1] - spot[1]) ** 2
+    improved = True
+    while improved:
+        improved = False
+        for i in range(len(spots)):
+            for j in range(i + 1, len(spots)):
+                if cost(i, spots[j]) + cost(j, spots[i]) < cost(i, spots[i]) + cost(j, spots[j]) - 1e-12:
+                    spots[i], spots[j] = spots[j], spots[i]
+                    improved = True
+    return spots
 
 
 @dataclass(frozen=True, slots=True)

@@ -76,7 +76,12 @@ class Placer:
         with self._lock:
             counter = self.game.counter
         robots = self.field.robots(timeout=0.5)
-        places = kickoff_places(self.game.field, robots, kicking, self.game.blue_on_positive_half)
+        at = {}  # where each robot is, that the places go to the nearer robots
+        for ref in robots:
+            st = self.field.robot(ref.team, ref.id).state
+            if st is not None:
+                at[ref] = (st.pose[0], st.pose[1])
+        places = kickoff_places(self.game.field, robots, kicking, self.game.blue_on_positive_half, at)
         self.places, self._counter = places, counter
         for ref, (x, y, h) in places.items():  # not waiting for each answer: the states say when all are there
             if stop is not None and stop.is_set():

@@ -168,6 +168,29 @@ def test_kickoff_places_put_each_team_in_its_own_half_apart_and_only_the_kicker_
     assert not gaps or min(gaps) > 0.4  # room for two 0.18 m robots and a pass between
 
 
+def test_kickoff_places_go_to_the_nearer_robots_so_none_drive_head_on_into_each_other():
+    """Seen in a real-time 6 v 6 (seed 0): blue/1, sent by id to the kicker's spot (-0.2, 0), stood at
+    (-0.97, 0) behind blue/3, sent to (-1.0, 0) from (-0.8, 0): each blocked the other for the whole
+    preparation.  Given where the robots are, the places are shared out so that no two swap through
+    each other: the nearer robot takes the nearer place, and the same places are all taken."""
+    robots = [RobotRef("blue", i) for i in range(6)] + [RobotRef("yellow", i) for i in range(6)]
+    by_id = kickoff_places(FIELD, robots, "blue")
+    assert by_id[RobotRef("blue", 1)][:2] == (-0.2, 0.0) and by_id[RobotRef("blue", 3)][:2] == (-1.0, 0.0)
+    at = {ref: (x, y) for ref, (x, y, _h) in by_id.items()}
+    at[RobotRef("blue", 1)], at[RobotRef("blue", 3)] = (-0.97, -0.02), (-0.8, 0.01)
+    places = kickoff_places(FIELD, robots, "blue", at=at)
+    assert places[RobotRef("blue", 3)][:2] == (-0.2, 0.0) and places[RobotRef("blue", 1)][:2] == (-1.0, 0.0)
+    assert sorted(places.values()) == sorted(by_id.values())
+    assert places[RobotRef("blue", 0)] == by_id[RobotRef("blue", 0)]  # the keeper keeps goal
+    for team in ("blue", "yellow"):  # no pair whose swap would shorten their squared distances
+        mine = [ref for ref in places if ref.team == team and ref.id != 0]
+        for a in mine:
+            for b in mine:
+                pa, pb = places[a], places[b]
+                d = (at[a][0] - at[b][0]) * (pa[0] - pb[0]) + (at[a][1] - at[b][1]) * (pa[1] - pb[1])
+                assert d >= -1e-12, (a, b)
+
+
 def test_on_division_a_the_goals_are_at_six_metres_and_eleven_a_side_fit_their_halves():
     from racbot.server.config import DIVISIONS
 
