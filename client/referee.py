@@ -75,25 +75,30 @@ class Placer:
     def kickoff(self, kicking: str, stop: threading.Event | None = None) -> None:
         with self._lock:
             counter = self.game.counter
-        robots = self.field.robots(timeout=0.5)
-        at = {}  # where each robot is, that the places go to the nearer robots
-        for ref in robots:
-            st = self.field.robot(ref.team, ref.id).state
-            if st is not None:
-                at[ref] = (st.pose[0], st.pose[1])
-        places = kickoff_places(self.game.field, robots, kicking, self.game.blue_on_positive_half, at)
+        places = self._places(self.field.robots(timeout=0.5), kicking)
         self.places, self._counter = places, counter
         for ref, (x, y, h) in places.items():  # not waiting for each answer: the states say when all are there
             if stop is not None and stop.is_set():
                 return
             self.field.robot(ref.team, ref.id).send_position(x, y, h)
 
+    def _places(self, robots: list[RobotRef], kicking: str) -> dict[RobotRef, tuple[float, float, float]]:
+        """The kickoff places of ``robots``, shared out from where they are now (``kickoff_places``'s ``at``)."""
+        at = {}
+        for ref in robots:
+            st = self.field.robot(ref.team, ref.id).state
+            if st is not None:
+                at[ref] = (st.pose[0], st.pose[1])
+        return kickoff_places(self.game.field, robots, kicking, self.game.blue_on_positive_half, at)
+
     def place_again(self, stop: threading.Event | None = None) -> None:
         """While a kickoff is prepared, send again each robot neither in place nor on its way there.
 
         A send can be lost (the network drops under congestion), a robot can
         start late or miss the liveliness query, and a strategy can override
-        the placement: the kickoff then waits for them all the same.
+        the placement: the kickoff then waits for them all the same.  The places
+        are shared out again from where the robots are: two that passed each
+        other on the way, and so would block each other head on, swap places.
         """
         with self._lock:
             command, counter = self.game.command, self.game.counter
@@ -102,6 +107,8 @@ class Placer:
         if counter != self._counter or not self.places:  # not placed for this command yet, or no robot seen
             self.kickoff(command.removeprefix("PREPARE_KICKOFF_").lower(), stop)
             return
+        if not self.in_place():
+            self.places = self._places(list(self.places), command.removeprefix("PREPARE_KICKOFF_").lower())
         for ref, (x, y, h) in self.places.items():
             robot = self.field.robot(ref.team, ref.id)
             st = robot.state

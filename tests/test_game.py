@@ -205,3 +205,42 @@ def test_on_division_a_the_goals_are_at_six_metres_and_eleven_a_side_fit_their_h
     robots = [RobotRef(t, i) for t in ("blue", "yellow") for i in range(11)]
     for ref, (x, y, _) in kickoff_places(a, robots, "yellow").items():
         assert (x < 0 if ref.team == "blue" else x > 0) and abs(x) < 6.0 and abs(y) < 4.5
+
+
+def test_the_placer_swaps_two_robots_that_passed_each_other_on_the_way_to_their_places():
+    """In a lockstep 6 v 6 (seed 0) blue/1 overtook blue/2 on the line y = -1.5: each then stood between
+    the other and its place for the rest of the preparation.  Sent again, the places are shared out
+    from where the robots are now, and the two swap."""
+    import threading
+    from types import SimpleNamespace
+
+    from racbot.client.referee import Placer
+
+    poses = {RobotRef("blue", i): (-4.2 + i, 0.5 * i) for i in range(3)}
+    sent: list[tuple[RobotRef, float, float]] = []
+
+    class _Robot:
+        def __init__(self, ref):
+            self.ref = ref
+
+        @property
+        def state(self):
+            return SimpleNamespace(pose=(*poses[self.ref], 0.0), vel=(0.0, 0.0), target=targets.get(self.ref))
+
+        def send_position(self, x, y, h=None):
+            targets[self.ref] = (x, y)
+            sent.append((self.ref, x, y))
+    targets: dict[RobotRef, tuple[float, float]] = {}
+    field = SimpleNamespace(robots=lambda timeout=0.0: list(poses), robot=lambda team, rid: _Robot(RobotRef(team, rid)))
+    game = SimpleNamespace(command="PREPARE_KICKOFF_YELLOW", counter=7, field=FIELD, blue_on_positive_half=False)
+    placer = Placer(field, game, threading.Lock())
+    placer.place_again()  # the first call places them for this command
+    first = dict(placer.places)
+    one, two = RobotRef("blue", 1), RobotRef("blue", 2)
+    (x1, y1), (x2, y2) = first[one][:2], first[two][:2]
+    # Each has passed the other: it stands just beyond the other's place, on the way to its own.
+    poses[one], poses[two] = (x2 + 0.2 * (x2 - x1), y2 + 0.2 * (y2 - y1)), (x1 + 0.2 * (x1 - x2), y1 + 0.2 * (y1 - y2))
+    sent.clear()
+    placer.place_again()
+    assert placer.places[one] == first[two] and placer.places[two] == first[one]
+    assert {(ref, x, y) for ref, x, y in sent} == {(one, *first[two][:2]), (two, *first[one][:2])}
