@@ -112,6 +112,7 @@ class FieldNode:
         self._kickers: dict[RobotKey, tuple[tuple[int, float] | None, bool]] = {key: (None, False)
                                                                                for key in self.robots}
         self._trips = 0
+        self._read = {key: False for key in self.robots}  # whether someone subscribes to each robot's encoder key
         self._tripped: set[RobotKey] = set()  # braked by the watchdog (not merely silent since the start)
         self._disturbs: queue.Queue[wire.Disturb | wire.PlaceBall] = queue.Queue(maxsize=disturb_queue)
         self._bad = self._dropped = self._wakes = self._overruns = self._frames = 0
@@ -244,8 +245,13 @@ class FieldNode:
                 if pub.matching_status.matching:
                     pub.put(wire.Encoders(t_sim, tuple((key[1], self._encoder(key, t_sim)) for key in keys)).encode())
             for key, pub in self._encoder_pubs.items():
-                if pub.matching_status.matching:
+                matching = pub.matching_status.matching
+                if matching:
                     pub.put(self._encoder(key, t_sim).encode())
+                if matching != self._read[key]:  # said, so that a robot's log and the field's can be matched up
+                    self._read[key] = matching
+                    print(f"field: {key[0]}/{key[1]}'s encoder key is {'read' if matching else 'no longer read'} "
+                          "on its own", file=sys.stderr, flush=True)
             frames = sim.arrived_frames(now_s)
             for f in frames:
                 self._vision_pubs[f.camera].put(wire.VisionFrame(

@@ -823,6 +823,7 @@ def test_halt_team_then_halt_all_stop_the_robots_they_name(page, watch, net):
         # with a ttl a starved test process's renewals cannot miss, towards the centre and beyond (over 3 m of
         # room from wherever the tests before left it).
         x, y, _ = watch.truth["yellow/0"]["pose"]
+        since = len(watch.events)
         assert other.set_velocity(0.3, math.atan2(-y, -x), ttl=3.0).accepted
         before = go(page, -2.5, -1.0, 0.0)
         wait_answer(page, "blue/0 setPosition(-2.5 m, -1 m, 0 rad): accepted", after=before)
@@ -832,9 +833,14 @@ def test_halt_team_then_halt_all_stop_the_robots_they_name(page, watch, net):
             watch.wait(lambda: watch.states[ROBOT]["mode"] == "position" and tuple(watch.states[ROBOT]["target"] or ()) == (-2.5, -1.0, 0.0)
                        and watch.states["yellow/0"]["mode"] == "velocity", what="both robots under way")
         except AssertionError as exc:
+            # Seen once beside a running demo (session 13): yellow/0 halted at the centre after ~5 s of its
+            # renewed setVelocity.  Its events since the command say whether a renewal was refused or late.
+            told = [(e.get("kind"), e.get("seq"), e.get("command"), e.get("reason"))
+                    for r, e in watch.events[since:] if r == "yellow/0"]
             raise AssertionError(f"{exc}: " + "; ".join(
                 f"{r} mode {watch.states[r]['mode']} truth {watch.truth[r]['pose']} vel {watch.truth[r]['vel']}"
-                for r in (ROBOT, "yellow/0"))) from None
+                for r in (ROBOT, "yellow/0")) + f"; yellow/0's events since its setVelocity: {told[-12:]}; "
+                f"its renewal running: {other._renewal is not None and other._renewal.running}") from None
         before = press(page, "halt team")
         wait_answer(page, "halt team blue sent", after=before)
         watch.wait(lambda: watch.states[ROBOT]["mode"] == "halted", what="blue/0 halted by its team's halt")
