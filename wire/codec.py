@@ -597,7 +597,11 @@ class Torque:
     FIELDS = ("t", "tau", "brake", "hold", "kick", "dribble", "ver")
 
     def encode(self) -> bytes:
-        msg: dict[str, Any] = {"t": self.t, "tau": [self.left, self.right]}
+        return pack(self.as_map())
+
+    def as_map(self, **first: Any) -> dict[str, Any]:
+        """The message's map (``first``'s entries ahead of its own: a Torques entry's ``id``)."""
+        msg: dict[str, Any] = {**first, "t": self.t, "tau": [self.left, self.right]}
         if self.brake:
             msg["brake"] = True
         if self.hold is not None:
@@ -606,7 +610,7 @@ class Torque:
             msg["kick"] = [self.kick[0], self.kick[1]]
         if self.dribble:
             msg["dribble"] = True
-        return pack(msg)
+        return msg
 
     @staticmethod
     def decode(data: bytes) -> "Torque":
@@ -647,12 +651,16 @@ class Encoder:
     FIELDS = ("t", "counts", "kicked", "torque_t", "ver")
 
     def encode(self) -> bytes:
-        msg: dict[str, Any] = {"t": self.t, "counts": [self.left, self.right]}
+        return pack({"t": self.t, **self.as_map()})
+
+    def as_map(self, **first: Any) -> dict[str, Any]:
+        """The map's entries but ``t`` (``first``'s ahead of them: an Encoders entry's ``id``)."""
+        msg: dict[str, Any] = {**first, "counts": [self.left, self.right]}
         if self.kicked:
             msg["kicked"] = self.kicked
         if self.torque_t is not None:
             msg["torque_t"] = self.torque_t
-        return pack(msg)
+        return msg
 
     @staticmethod
     def decode(data: bytes) -> "Encoder":
@@ -694,19 +702,7 @@ class Torques:
     ENTRY_FIELDS = ("id", *Torque.FIELDS[:-1])
 
     def encode(self) -> bytes:
-        out = []
-        for rid, tq in self.robots:
-            msg: dict[str, Any] = {"id": rid, "t": tq.t, "tau": [tq.left, tq.right]}
-            if tq.brake:
-                msg["brake"] = True
-            if tq.hold is not None:
-                msg["hold"] = tq.hold
-            if tq.kick is not None:
-                msg["kick"] = [tq.kick[0], tq.kick[1]]
-            if tq.dribble:
-                msg["dribble"] = True
-            out.append(msg)
-        return pack({"robots": out})
+        return pack({"robots": [tq.as_map(id=rid) for rid, tq in self.robots]})
 
     @staticmethod
     def decode(data: bytes) -> "Torques":
@@ -732,15 +728,7 @@ class Encoders:
     ENTRY_FIELDS = ("id", *Encoder.FIELDS[1:-1])
 
     def encode(self) -> bytes:
-        out = []
-        for rid, enc in self.robots:
-            msg: dict[str, Any] = {"id": rid, "counts": [enc.left, enc.right]}
-            if enc.kicked:
-                msg["kicked"] = enc.kicked
-            if enc.torque_t is not None:
-                msg["torque_t"] = enc.torque_t
-            out.append(msg)
-        return pack({"t": self.t, "robots": out})
+        return pack({"t": self.t, "robots": [enc.as_map(id=rid) for rid, enc in self.robots]})
 
     @staticmethod
     def decode(data: bytes) -> "Encoders":
