@@ -104,11 +104,12 @@ class Placer:
             command, counter = self.game.command, self.game.counter
         if not command.startswith("PREPARE_KICKOFF") or (stop is not None and stop.is_set()):
             return
+        kicking = command.removeprefix("PREPARE_KICKOFF_").lower()
         if counter != self._counter or not self.places:  # not placed for this command yet, or no robot seen
-            self.kickoff(command.removeprefix("PREPARE_KICKOFF_").lower(), stop)
+            self.kickoff(kicking, stop)
             return
         if not self.in_place():
-            self.places = self._places(list(self.places), command.removeprefix("PREPARE_KICKOFF_").lower())
+            self.places = self._places(list(self.places), kicking)
         for ref, (x, y, h) in self.places.items():
             robot = self.field.robot(ref.team, ref.id)
             st = robot.state

@@ -100,7 +100,6 @@ class TeamDrive:
         self._pending: dict[int, wire.Torque] = {}
         self.bad_payloads = 0
         self._wall_minus_mono = time.time() - time.monotonic()
-        self.received = threading.Event()
         self._pub = stream_publisher(session, keys.sim_torques(team), realtime=True)
         self._sub = session.declare_subscriber(keys.sim_encoders(team), self._on_encoders)
 
@@ -113,7 +112,6 @@ class TeamDrive:
 
     def _on_encoders(self, sample: zenoh.Sample) -> None:
         self._latest = (sample.payload.to_bytes(), time.monotonic())
-        self.received.set()
 
     def _read(self) -> None:
         """Decode the newest bundle, once, into each member's reading."""
@@ -159,10 +157,6 @@ class _TeamMember:
         self._bus, self.id, self.hold_s = bus, robot_id, hold_s
         self._reading: EncoderReading | None = None
         self.last_data_s: float | None = None
-
-    @property
-    def bad_payloads(self) -> int:
-        return self._bus.bad_payloads
 
     def read(self, now_s: float) -> EncoderReading | None:
         self._bus._read()
