@@ -134,7 +134,7 @@ class FieldNode:
                                   for key in self.robots}
             # A team's robots hosted together read one Encoders a wake: (publisher, that team's robots).
             self._team_encoder_pubs = [(stream_publisher(self.session, k.sim_encoders(team), realtime=True),
-                                        team, [key for key in self.robots if key[0] == team]) for team in teams]
+                                        [key for key in self.robots if key[0] == team]) for team in teams]
             self._truth_pubs = {key: stream_publisher(self.session, k.sim_truth(*key), realtime=True)
                                 for key in self.robots}
             self._vision_pubs = {c: stream_publisher(self.session, k.vision(c), realtime=True)
@@ -155,13 +155,15 @@ class FieldNode:
     def _torque_callback(self, key: RobotKey) -> Callable[[object], None]:
         def on_torque(sample) -> None:  # a Zenoh thread: never raise
             try:
-                tq = wire.Torque.decode(sample.payload.to_bytes())
-                # One atomic store; the loop reads the newest.
-                self._torques[key] = (tq.left, tq.right, time.monotonic(), tq.brake,
-                                      math.inf if tq.hold is None else tq.hold, tq.kick, tq.dribble, tq.t)
+                self._store(key, wire.Torque.decode(sample.payload.to_bytes()), time.monotonic())
             except Exception:
                 self._count_bad()
         return on_torque
+
+    def _store(self, key: RobotKey, tq: wire.Torque, received: float) -> None:
+        """One atomic store of a robot's newest Torque, received then; the loop reads the newest."""
+        self._torques[key] = (tq.left, tq.right, received, tq.brake,
+                              math.inf if tq.hold is None else tq.hold, tq.kick, tq.dribble, tq.t)
 
     def _torques_callback(self, team: str) -> Callable[[object], None]:
         def on_torques(sample) -> None:  # a Zenoh thread: never raise
@@ -171,9 +173,8 @@ class FieldNode:
                 ours = [((team, rid), tq) for rid, tq in bundle.robots]
                 if not all(key in self._torques for key, _ in ours):
                     raise ValueError("a robot not on this field")  # (the whole bundle, as a bad entry is)
-                for key, tq in ours:  # one atomic store a robot, as on_torque's
-                    self._torques[key] = (tq.left, tq.right, received, tq.brake,
-                                          math.inf if tq.hold is None else tq.hold, tq.kick, tq.dribble, tq.t)
+                for key, tq in ours:
+                    self._store(key, tq, received)
             except Exception:
                 self._count_bad()
         return on_torques
@@ -241,7 +242,7 @@ class FieldNode:
             t_sim = self.t0_unix + sim.now_s
             # Only to whoever listens: a process hosting several robots reads its team's bundle, one
             # hosting one robot that robot's own key (each check costs under a µs; each put tens).
-            for pub, team, keys in self._team_encoder_pubs:
+            for pub, keys in self._team_encoder_pubs:
                 if pub.matching_status.matching:
                     pub.put(wire.Encoders(t_sim, tuple((key[1], self._encoder(key, t_sim)) for key in keys)).encode())
             for key, pub in self._encoder_pubs.items():
@@ -322,7 +323,7 @@ class FieldNode:
         self._idle.wait(timeout=1.0)
         if self.session.is_closed():
             return
-        for entity in [*self._subs, *self._encoder_pubs.values(), *(pub for pub, _, _ in self._team_encoder_pubs),
+        for entity in [*self._subs, *self._encoder_pubs.values(), *(pub for pub, _ in self._team_encoder_pubs),
                        *self._truth_pubs.values(),
                        *self._vision_pubs.values(), self._token, *([self._ball_pub] if self._ball_pub else [])]:
             try:
